@@ -1,0 +1,1 @@
+"""One module per `video2sim` subcommand; see video2sim/cli.py."""

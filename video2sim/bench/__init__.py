@@ -1,0 +1,118 @@
+"""`video2sim bench`: synthesise the scene suite, run an analysis command on each scene,
+score it (video2sim.metrics) and print Table-1-style summaries with timings."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from video2sim.errors import UserError
+from video2sim.metrics import evaluate_scene, format_table, summarize
+
+SUITE = Path(__file__).with_name("suite.json")
+DEFAULT_METHOD = "video2sim analyze {capture} --out {out}"
+
+
+def load_suite(path: str | Path = SUITE, only: list[str] | None = None) -> list[dict]:
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"suite file {path} not found: pass --suite FILE (see video2sim/bench/suite.json)")
+    suite = json.loads(path.read_text())
+    specs = [{**suite.get("defaults", {}), **s} for s in suite["scenes"]]
+    if only:
+        unknown = set(only) - {s["id"] for s in specs}
+        if unknown:
+            raise UserError(f"--only names unknown scenes {sorted(unknown)}: see the ids in {path}")
+        specs = [s for s in specs if s["id"] in only]
+    return specs
+
+
+def ensure_capture(spec: dict, root: Path) -> tuple[Path, float]:
+    """Synthesise the scene unless an identical one is cached. Returns (folder, seconds spent)."""
+    from video2sim.commands.synth import parse_size
+    from video2sim.synth import SynthOptions, synthesize
+
+    out = root / spec["id"]
+    stamp = out / "bench_spec.json"
+    if stamp.exists() and json.loads(stamp.read_text()) == spec:
+        return out, 0.0
+    w, h = parse_size(spec["size"])
+    opts = SynthOptions(spec["category"], spec["seed"], spec["frames"], w, h, spec["depth"],
+                        spec.get("pose_noise", False), spec.get("slow", False))
+    t0 = time.perf_counter()
+    synthesize(opts, out, overwrite=True, progress=False)
+    stamp.write_text(json.dumps(spec))
+    return out, time.perf_counter() - t0
+
+
+def run_method(template: str, capture: Path, out: Path) -> tuple[int, float, str]:
+    """Run the analysis command for one scene; returns (exit code, seconds, output tail)."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [a.format(capture=str(capture), out=str(out)) for a in shlex.split(template)]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise UserError(f"--method command {cmd[0]!r} not found: give a command on PATH") from None
+    dt = time.perf_counter() - t0
+    return proc.returncode, dt, (proc.stdout + proc.stderr)[-2000:]
+
+
+def run_bench(specs: list[dict], out_root: Path, method: str | None, name: str = "method") -> dict:
+    """Synthesise (cached) and, unless ``method`` is None, analyse and score every scene."""
+    caps = out_root / "captures"
+    caps.mkdir(parents=True, exist_ok=True)
+    scenes, failures, synth_s = [], [], {}
+    for spec in tqdm(specs, desc="bench", unit="scene"):
+        cap, ts = ensure_capture(spec, caps)
+        synth_s[spec["id"]] = ts
+        if method is None:
+            continue
+        pred = out_root / "runs" / name / spec["id"]
+        rc, dt, log = run_method(method, cap, pred)
+        if rc != 0:
+            failures.append({"scene": spec["id"], "returncode": rc, "log_tail": log})
+            tqdm.write(f"{spec['id']}: method failed (exit {rc}): {log.strip().splitlines()[-1] if log.strip() else ''}")
+            continue
+        res = evaluate_scene(pred, cap, scene=spec["id"])
+        res.update(depth=spec["depth"], tags=spec.get("tags", []), method_s=dt, synth_s=ts)
+        scenes.append(res)
+    return {"method": method, "name": name, "scenes": scenes, "failures": failures, "synth_s": synth_s}
+
+
+def report(result: dict) -> str:
+    lines = []
+    synth = result["synth_s"]
+    fresh = [t for t in synth.values() if t > 0]
+    lines.append(f"synthesised {len(fresh)} of {len(synth)} scenes in {sum(fresh):.1f} s"
+                 + (f" ({sum(fresh) / len(fresh):.2f} s per scene)" if fresh else " (all cached)"))
+    scenes = result["scenes"]
+    if result["method"] is None:
+        return "\n".join(lines)
+    for s in scenes:
+        m = summarize([s])["Mean"]
+        ae = "-" if m["AE"] is None else f"{m['AE']:.3f}"
+        pe = "-" if m["PE"] is None else f"{m['PE']:.3f}"
+        lines.append(f"{s['scene']:<30} IOU {m['IOU']:.3f} TA {m['TA']:.2f} AE {ae:>7} PE {pe:>7} FP {m['FP']}"
+                     f"  analysis {s['method_s']:.1f} s")
+    if scenes:
+        for depth in ("exact", "sensor", "mono"):
+            sub = [s for s in scenes if s["depth"] == depth]
+            if sub:
+                lines.append("")
+                lines.append(format_table(summarize(sub), f"{result['name']} — {depth} depth ({len(sub)} scenes)"))
+        lines.append("")
+        lines.append(format_table(summarize(scenes, group_key="tags"), f"{result['name']} — by hard case (tag)"))
+        t = [s["method_s"] for s in scenes]
+        lines.append(f"\nanalysis time: mean {sum(t) / len(t):.1f} s, max {max(t):.1f} s per scene")
+    if result["failures"]:
+        lines.append(f"FAILED on {len(result['failures'])} scenes: {', '.join(f['scene'] for f in result['failures'])}")
+    return "\n".join(lines)

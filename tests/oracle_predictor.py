@@ -40,7 +40,7 @@ def main(argv=None) -> int:
         d = np.array(p["axis_direction"])
         perp = perpendicular(d)
         d2 = rotation_about(perp, np.radians(a.tilt_deg)) @ d
-        q2 = np.array(p["axis_point"]) + np.cross(d, perp) * a.shift_cm / 100.0
+        q2 = np.array(p["axis_point"]) + perp * a.shift_cm / 100.0  # perp is normal to d and d2
         parts.append({**{k: p[k] for k in ("id", "motion_type", "rotation", "translation", "pitch")},
                       "axis_direction": d2.tolist(), "axis_point": q2.tolist()})
     (out / "segmentation").mkdir(exist_ok=True)

@@ -1,0 +1,60 @@
+"""`video2sim bench` end to end on a tiny suite with the oracle fixture."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from video2sim.bench import load_suite
+
+
+def test_shipped_suite_covers_categories_and_hard_cases():
+    specs = load_suite()
+    assert len(specs) >= 15
+    cats = {s["category"] for s in specs}
+    assert {"fridge", "door", "cupboard", "faucet", "laptop", "drawer", "flatdoor", "liftchair", "swivel"} <= cats
+    tags = {t for s in specs for t in s["tags"]}
+    assert {"slow-opening", "dark-low-texture", "small-handle", "part-covered-background", "mono-drift"} <= tags
+    assert {s["depth"] for s in specs} == {"sensor", "mono"}
+    assert len({s["id"] for s in specs}) == len(specs)
+
+
+@pytest.fixture
+def tiny_suite(tmp_path):
+    suite = {"defaults": {"frames": 6, "size": "96x72", "pose_noise": False, "slow": False},
+             "scenes": [{"id": "cab", "category": "cabinet", "seed": 0, "depth": "sensor", "tags": ["multi-part"]},
+                        {"id": "chair", "category": "liftchair", "seed": 1, "depth": "mono", "tags": ["mono-drift"]}]}
+    p = tmp_path / "suite.json"
+    p.write_text(json.dumps(suite))
+    return p
+
+
+def _bench(tmp_path, suite, method, name):
+    cmd = [sys.executable, "-m", "video2sim.cli", "bench", "--suite", str(suite), "--out", str(tmp_path / "b"),
+           "--method", method, "--name", name]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    return proc, json.loads((tmp_path / "b" / f"bench_{name}.json").read_text())
+
+
+def test_bench_runs_end_to_end_on_ground_truth(tmp_path, tiny_suite):
+    oracle = f"{sys.executable} tests/oracle_predictor.py {{capture}} {{out}}"
+    proc, res = _bench(tmp_path, tiny_suite, oracle, "oracle")
+    assert proc.returncode == 0, proc.stderr
+    assert "cabinet*2" in proc.stdout and "liftchair*1" in proc.stdout
+    assert len(res["scenes"]) == 2 and all(t > 0 for t in res["synth_s"].values())
+    for s in res["scenes"]:
+        for p in s["parts"]:
+            assert p["iou"] == pytest.approx(1.0) and p["ae_deg"] == pytest.approx(0.0, abs=1e-6)
+    # second run: the captures are cached, a known error is measured
+    proc, res = _bench(tmp_path, tiny_suite, oracle + " --tilt-deg 2", "tilted")
+    assert proc.returncode == 0
+    assert all(t == 0 for t in res["synth_s"].values())
+    aes = [p["ae_deg"] for s in res["scenes"] for p in s["parts"]]
+    assert aes == pytest.approx([2.0, 2.0, 2.0], abs=1e-6)
+
+
+def test_bench_reports_a_failing_method(tmp_path, tiny_suite):
+    proc, res = _bench(tmp_path, tiny_suite, f"{sys.executable} -c 'import sys; sys.exit(3)'", "broken")
+    assert proc.returncode == 1
+    assert len(res["failures"]) == 2 and res["failures"][0]["returncode"] == 3

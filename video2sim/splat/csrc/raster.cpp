@@ -17,6 +17,9 @@
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -25,6 +28,18 @@
 #include <vector>
 
 namespace {
+
+// VIDEO2SIM_SPLAT_PROFILE=1 prints the time of each phase to stderr
+struct PhaseTimer {
+    bool on = std::getenv("VIDEO2SIM_SPLAT_PROFILE") != nullptr;
+    std::chrono::steady_clock::time_point t = std::chrono::steady_clock::now();
+    void mark(const char *name) {
+        if (!on) return;
+        auto now = std::chrono::steady_clock::now();
+        std::fprintf(stderr, "  %-14s %8.3f ms\n", name, std::chrono::duration<double, std::milli>(now - t).count());
+        t = now;
+    }
+};
 
 constexpr int TILE = 16;
 constexpr double ALPHA_MAX = 0.99;
@@ -651,14 +666,18 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor quats, tor
     torch::Tensor proj = torch::zeros({N, PSTRIDE}, opts);
     std::vector<int32_t> offsets, ids;
     AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "splat_forward", [&] {
+        PhaseTimer pt;
         std::vector<Support> sup(N);
         project_all<scalar_t>(N, means.data_ptr<scalar_t>(), quats.data_ptr<scalar_t>(), scales.data_ptr<scalar_t>(),
                               opac.data_ptr<scalar_t>(), colors.data_ptr<scalar_t>(), viewmat.data_ptr<scalar_t>(),
                               K.data_ptr<scalar_t>(), (int)W, (int)H, near, proj.data_ptr<scalar_t>(), sup,
                               (int)nthreads);
+        pt.mark("project");
         bin_tiles<scalar_t>(N, proj.data_ptr<scalar_t>(), sup, (int)W, (int)H, (int)nthreads, offsets, ids);
+        pt.mark("bin");
         raster_fwd<scalar_t>(proj.data_ptr<scalar_t>(), offsets, ids, (int)W, (int)H, bg.data_ptr<scalar_t>(),
                              img.data_ptr<scalar_t>(), aux.data_ptr<scalar_t>(), (int)nthreads);
+        pt.mark("raster fwd");
     });
     auto iopts = torch::TensorOptions().dtype(torch::kInt32);
     torch::Tensor toff = torch::from_blob(offsets.data(), {(int64_t)offsets.size()}, iopts).clone();
@@ -683,10 +702,12 @@ std::vector<torch::Tensor> backward(torch::Tensor gimg, torch::Tensor means, tor
     std::vector<int32_t> offsets(toff.data_ptr<int32_t>(), toff.data_ptr<int32_t>() + toff.numel());
     std::vector<int32_t> ids(tids.data_ptr<int32_t>(), tids.data_ptr<int32_t>() + tids.numel());
     AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "splat_backward", [&] {
+        PhaseTimer pt;
         const int nt = std::max<int>(1, (int)nthreads);
         std::vector<std::vector<scalar_t>> gbuf(nt, std::vector<scalar_t>(GSTRIDE * N, scalar_t(0)));
         raster_bwd<scalar_t>(proj.data_ptr<scalar_t>(), offsets, ids, (int)W, (int)H, bg.data_ptr<scalar_t>(),
                              img.data_ptr<scalar_t>(), aux.data_ptr<scalar_t>(), gimg.data_ptr<scalar_t>(), N, gbuf, nt);
+        pt.mark("raster bwd");
         for (int t = 1; t < nt; ++t) {
             scalar_t *a = gbuf[0].data();
             const scalar_t *b = gbuf[t].data();
@@ -696,6 +717,7 @@ std::vector<torch::Tensor> backward(torch::Tensor gimg, torch::Tensor means, tor
                               viewmat.data_ptr<scalar_t>(), K.data_ptr<scalar_t>(), gbuf[0].data(),
                               gmeans.data_ptr<scalar_t>(), gquats.data_ptr<scalar_t>(), gscales.data_ptr<scalar_t>(),
                               gopac.data_ptr<scalar_t>(), gcolors.data_ptr<scalar_t>(), gview.data_ptr<scalar_t>(), nt);
+        pt.mark("project bwd");
     });
     return {gmeans, gquats, gscales, gopac, gcolors, gview};
 }

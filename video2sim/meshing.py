@@ -91,7 +91,13 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
         color = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(col, dtype=np.float32) / 255.0))
         K = o3d.core.Tensor(np.asarray(v.K, np.float64))
         ext = o3d.core.Tensor(np.linalg.inv(v.c2w_cv).astype(np.float64))
-        blocks = vbg.compute_unique_block_coordinates(depth, K, ext, 1.0, depth_max, trunc_voxel_multiplier=trunc / voxel_size)
+        try:
+            blocks = vbg.compute_unique_block_coordinates(depth, K, ext, 1.0, depth_max,
+                                                          trunc_voxel_multiplier=trunc / voxel_size)
+        except RuntimeError as exc:  # open3d aborts on a view whose pixels touch no block
+            if "No block is touched" not in str(exc):
+                raise
+            continue
         vbg.integrate(blocks, depth, color, K, K, ext, 1.0, depth_max, trunc_voxel_multiplier=trunc / voxel_size)
         n += 1
     if n == 0:
@@ -106,17 +112,21 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
 
 def keep_components(mesh: trimesh.Trimesh, min_fraction: float,
                     keep: Callable[[trimesh.Trimesh], bool] | None = None) -> trimesh.Trimesh:
-    """Connected components with area >= ``min_fraction`` x the largest's (and, when
-    given, for which ``keep(component)`` holds)."""
+    """Connected components for which ``keep(component)`` holds (all when None), then of
+    those the ones with area >= ``min_fraction`` x the largest's."""
     if len(mesh.faces) == 0:
         return mesh
     labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
     areas = np.bincount(labels, weights=mesh.area_faces)
-    good = np.flatnonzero(areas >= min_fraction * areas.max())
+    comps = np.arange(len(areas))
     if keep is not None:
-        good = [c for c in good if keep(mesh.submesh([np.flatnonzero(labels == c)], append=True))]
-    mask = np.isin(labels, good)
-    return _submesh(mesh, mask)
+        # tiny specks are never worth the test
+        comps = comps[areas >= 1e-3 * areas.max()]
+        comps = np.array([c for c in comps if keep(_submesh(mesh, labels == c))], dtype=int)
+    if len(comps) == 0:
+        return trimesh.Trimesh()
+    comps = comps[areas[comps] >= min_fraction * areas[comps].max()]
+    return _submesh(mesh, np.isin(labels, comps))
 
 
 def _submesh(mesh: trimesh.Trimesh, face_mask: np.ndarray) -> trimesh.Trimesh:

@@ -1,0 +1,113 @@
+"""Meshing: TSDF fusion core on analytic depth views, and ground-truth meshing of the
+shipped synthetic cabinet (Chamfer to the true geometry <= 1 cm per link)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from video2sim.geometry import look_at
+from video2sim.meshing import (LinkView, MeshingConfig, chamfer, mesh_distance, mesh_from_views, mesh_links,
+                               observed_points, simplify)
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "samples" / "cabinet"
+
+
+def render_depth(mesh: trimesh.Trimesh, K: np.ndarray, c2w: np.ndarray, w: int, h: int) -> np.ndarray:
+    """z-depth of ``mesh`` seen from camera ``c2w`` (OpenCV axes), 0 where nothing is hit."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    v, u = np.mgrid[0:h, 0:w] + 0.5
+    dirs_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    dirs_w = dirs_c @ c2w[:3, :3].T
+    rays = np.concatenate([np.broadcast_to(c2w[:3, 3], dirs_w.shape), dirs_w], -1).astype(np.float32)
+    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    return np.where(np.isfinite(t), t, 0).astype(np.float32)  # ray dirs have unit z: t = z-depth
+
+
+def test_fusion_recovers_a_box_with_colour():
+    """12 analytic views around a 40x30x20 cm box: the fused, simplified mesh lies within
+    2 mm of the box on average (accuracy) and covers it within one voxel (completeness
+    5 mm, edges are rounded by the TSDF), respects the face budget and keeps the colour."""
+    box = trimesh.creation.box(extents=(0.4, 0.3, 0.2))
+    box.apply_translation([0.1, -0.2, 0.5])
+    w, h = 160, 120
+    K = np.array([[120.0, 0, w / 2], [0, 120.0, h / 2], [0, 0, 1]])
+    colour = np.array([200, 40, 90], np.uint8)
+    views = []
+    for k in range(12):
+        a = 2 * np.pi * k / 12
+        eye = np.array([0.1 + 1.2 * np.cos(a), -0.2 + 1.2 * np.sin(a), 0.5 + 0.6 * (-1) ** k])
+        c2w = look_at(eye, [0.1, -0.2, 0.5])
+        views.append(LinkView(render_depth(box, K, c2w, w, h), K, c2w, np.broadcast_to(colour, (h, w, 3)).copy()))
+    cfg = MeshingConfig(voxel_size=0.005, face_budget=3000, weight_threshold=1.0)
+    m = mesh_from_views(views, cfg)
+    assert 0 < len(m.faces) <= 3000
+    res = chamfer(m, box, trimesh.sample.sample_surface_even(box, 5000, seed=1)[0])
+    assert res["accuracy"] < 0.002 and res["completeness"] < 0.005, res
+    vc = np.asarray(m.visual.vertex_colors)[:, :3].astype(float)
+    assert np.abs(vc - colour).max() <= 3
+
+
+def test_simplify_keeps_budget_and_colour():
+    s = trimesh.creation.icosphere(subdivisions=5)  # 20480 faces
+    s.visual.vertex_colors = np.where(s.vertices[:, :1] > 0, [255, 0, 0, 255], [0, 0, 255, 255]).astype(np.uint8)
+    out = simplify(s, 2000)
+    assert 1500 <= len(out.faces) <= 2000
+    assert np.abs(np.linalg.norm(out.vertices, axis=1) - 1).max() < 0.02
+    red = np.asarray(out.visual.vertex_colors)[:, 0] == 255
+    assert np.all(out.vertices[red, 0] > -0.05) and np.all(out.vertices[~red, 0] < 0.05)
+
+
+@pytest.fixture(scope="module")
+def cabinet_meshes():
+    from video2sim.articulation import load_ground_truth_parts
+    from video2sim.capture import load_transforms
+
+    cap = load_transforms(SAMPLE)
+    parts, gt = load_ground_truth_parts(SAMPLE)
+    return cap, parts, gt, mesh_links(cap, parts, cap.gt_mask, MeshingConfig())
+
+
+def test_ground_truth_meshing_chamfer(cabinet_meshes):
+    """Each link of the sample cabinet (fused from sensor depth) is within 1 cm Chamfer of
+    its true geometry over the observed surface; accuracy alone within 5 mm, so moving
+    links are not fused with the base nor the base with the room."""
+    cap, parts, gt, meshes = cabinet_meshes
+    assert set(meshes) == {0} | {p.id for p in parts}
+    results = {}
+    for k, m in meshes.items():
+        if k == 0:
+            gtm = trimesh.load(SAMPLE / gt["static_mesh"], force="mesh")
+            T = lambda t: np.eye(4)  # noqa: E731
+        else:
+            part = next(p for p in parts if p.id == k)
+            gtm = trimesh.load(SAMPLE / next(q["mesh"] for q in gt["parts"] if q["id"] == k), force="mesh")
+            T = part.transform
+        obs = observed_points(gtm, cap, cap.gt_mask, k, T, n=10_000)
+        assert len(obs) > 500
+        results[k] = chamfer(m, gtm, obs, n=10_000)
+    for k, r in results.items():
+        assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (k, r)
+
+
+def test_moving_links_include_interior_and_frame0_pose(cabinet_meshes):
+    """The door mesh holds its back face, seen only once the door opens (mapped back to
+    frame 0), at the frame-0 pose of the true door."""
+    cap, parts, gt, meshes = cabinet_meshes
+    door = next(p for p in parts if p.motion_type == "R")
+    gtm = trimesh.load(SAMPLE / next(q["mesh"] for q in gt["parts"] if q["id"] == door.id), force="mesh")
+    m = meshes[door.id]
+    d = mesh_distance(gtm, m.vertices)
+    assert np.percentile(d, 99) < 0.01
+    # both large faces of the thin door slab are present: normals point both ways along its thin axis
+    thin = np.argmin(gtm.extents)
+    n = m.face_normals[:, thin]
+    area_pos, area_neg = m.area_faces[n > 0.8].sum(), m.area_faces[n < -0.8].sum()
+    assert min(area_pos, area_neg) > 0.3 * max(area_pos, area_neg)

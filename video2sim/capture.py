@@ -28,10 +28,15 @@ class Capture:
     depth_unit_scale_factor: float
     c2w_gl: np.ndarray | None  # [N, 4, 4] camera-to-world, OpenGL axes, or None
     meta: dict = field(default_factory=dict)
+    Ks: np.ndarray | None = None  # [N, 3, 3] per-frame intrinsics when frames override them, else None
 
     @property
     def num_frames(self) -> int:
         return len(self.image_paths)
+
+    def K_of(self, i: int) -> np.ndarray:
+        """[3, 3] intrinsics of frame ``i`` (per-frame fl_x/fl_y/cx/cy override the top level)."""
+        return self.K if self.Ks is None else self.Ks[i]
 
     @property
     def c2w_cv(self) -> np.ndarray | None:
@@ -102,10 +107,12 @@ def load_transforms(root: str | Path) -> Capture:
         meta = json.loads(tf.read_text())
     except json.JSONDecodeError as exc:
         raise UserError(f"{tf} is not valid JSON ({exc.msg} at line {exc.lineno}): fix or regenerate it")
-    missing = [k for k in ("fl_x", "fl_y", "cx", "cy", "w", "h") if k not in meta]
+    frames = meta.get("frames") or []
+    intr_keys = ("fl_x", "fl_y", "cx", "cy", "w", "h")
+    # a key missing at the top level is fine when every frame gives it (nerfstudio per-frame intrinsics)
+    missing = [k for k in intr_keys if k not in meta and not (frames and all(k in fr for fr in frames))]
     if missing:
         raise UserError(f"{tf} lacks intrinsics {missing}: add fl_x, fl_y, cx, cy, w, h (pinhole, pixels)")
-    frames = meta.get("frames") or []
     if not frames:
         raise UserError(f"{tf} lists no frames: add frames[] with file_path entries")
     images, depths, poses = [], [], []
@@ -122,15 +129,24 @@ def load_transforms(root: str | Path) -> Capture:
     if any(has_pose) and not all(has_pose):
         raise UserError(f"{tf}: only some frames have transform_matrix: give all frames a pose or none")
     c2w = np.asarray(poses, dtype=np.float64) if all(has_pose) else None
-    K = intrinsic_matrix(meta["fl_x"], meta["fl_y"], meta["cx"], meta["cy"])
+    per_frame = [{k: float(fr.get(k, meta.get(k))) for k in intr_keys} for fr in frames]
+    sizes = {(int(p["w"]), int(p["h"])) for p in per_frame}
+    if len(sizes) > 1:
+        raise UserError(f"{tf}: frames have different sizes {sorted(sizes)}: resize all frames to one w x h")
+    Ks = np.stack([intrinsic_matrix(p["fl_x"], p["fl_y"], p["cx"], p["cy"]) for p in per_frame])
+    overrides = any(k in fr for fr in frames for k in intr_keys[:4])
+    K = Ks[0] if overrides and not all(k in meta for k in intr_keys[:4]) else (
+        intrinsic_matrix(meta["fl_x"], meta["fl_y"], meta["cx"], meta["cy"]))
+    (w, h), = sizes
     return Capture(
         root=root,
-        width=int(meta["w"]),
-        height=int(meta["h"]),
+        width=w,
+        height=h,
         K=K,
         image_paths=images,
         depth_paths=depths,
         depth_unit_scale_factor=float(meta.get("depth_unit_scale_factor", 0.001)),
         c2w_gl=c2w,
         meta=meta,
+        Ks=Ks if overrides else None,
     )

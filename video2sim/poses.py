@@ -86,8 +86,10 @@ def pose_errors(est_c2w: np.ndarray, gt_c2w: np.ndarray) -> tuple[np.ndarray, np
 # ----------------------------------------------------------------------------------------- RGB-D
 
 
-def _cloud(depth: np.ndarray, K: np.ndarray, ignore: np.ndarray | None, voxel: float, max_depth: float):
-    """Camera-frame Open3D cloud (normals facing the camera) of the valid, not ignored pixels."""
+def _cloud(depth: np.ndarray, K: np.ndarray, ignore: np.ndarray | None, voxel: float, max_depth: float,
+           rgb: np.ndarray | None = None):
+    """Camera-frame Open3D cloud (normals facing the camera, colours when ``rgb`` is given) of the
+    valid, not ignored pixels."""
     import open3d as o3d
 
     valid = (depth > 0) & np.isfinite(depth) & (depth < max_depth)
@@ -95,7 +97,11 @@ def _cloud(depth: np.ndarray, K: np.ndarray, ignore: np.ndarray | None, voxel: f
         valid &= ~ignore
     pts = backproject(np.where(valid, depth, 0.0), K)[valid]  # [M, 3]
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    if rgb is not None:
+        pc.colors = o3d.utility.Vector3dVector(rgb[valid].astype(np.float64) / 255.0)
     pc = pc.voxel_down_sample(voxel)
+    if len(pc.points) < 50:
+        return pc  # the caller reports the frame
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * voxel, max_nn=30))
     pc.orient_normals_towards_camera_location(np.zeros(3))
     return pc
@@ -132,6 +138,7 @@ def estimate_poses_rgbd(
     keyframe_rot_deg: float = 5.0,
     voxel: float | None = None,
     max_depth: float = 10.0,
+    colored: bool = True,
 ) -> PoseResult:
     """Frame-to-model point-to-plane ICP (see the module docstring).
 
@@ -154,7 +161,8 @@ def estimate_poses_rgbd(
 
     def cloud(i):
         if clouds[i] is None:
-            clouds[i] = _cloud(depths[i], Ks[i], None if masks is None else masks[i], voxel, max_depth)
+            clouds[i] = _cloud(depths[i], Ks[i], None if masks is None else masks[i], voxel, max_depth,
+                               None if images is None else images[i])
             if len(clouds[i].points) < 50:
                 raise UserError(f"frame {i} has fewer than 50 valid depth points after masking: "
                                 "check its depth map or the ignore mask")
@@ -196,6 +204,16 @@ def estimate_poses_rgbd(
                 reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=mult * voxel)),
                 reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=iters))
             est = np.asarray(res.transformation)
+        if images is not None and colored:
+            # point-to-plane leaves sliding along planar walls free; the photometric term pins it
+            try:
+                res = reg.registration_colored_icp(
+                    src, model, 1.5 * voxel, est,
+                    reg.TransformationEstimationForColoredICP(lambda_geometric=0.968),
+                    reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=30))
+                est = np.asarray(res.transformation)
+            except RuntimeError:  # too few colour correspondences: keep the geometric estimate
+                pass
         poses[i] = est
         fitness[i] = res.fitness
         kf = poses[keyframes[-1]]

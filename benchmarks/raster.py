@@ -26,10 +26,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
-import torch.nn.functional as F  # noqa: E402
 
 from video2sim.splat import render  # noqa: E402
 from video2sim.splat._cpp import default_threads, load_extension  # noqa: E402
+from video2sim.splat.ssim import ssim  # noqa: E402
 from video2sim.splat.testing import surface_scene  # noqa: E402
 
 SIZES = [(128, 96), (256, 192), (320, 240)]
@@ -112,30 +112,6 @@ def time_backend(backend, n, w, h, threads, reps):
 
 
 # ------------------------------------------------------------ one optimisation iteration
-def _gauss_window(size=11, sigma=1.5):
-    x = torch.arange(size, dtype=torch.float32) - size // 2
-    g = torch.exp(-(x**2) / (2 * sigma**2))
-    return g / g.sum()
-
-
-_WIN = _gauss_window()
-
-
-def _blur(x):  # x [C, H, W], separable 11x11 Gaussian, 'same' padding
-    c = x.shape[0]
-    k = _WIN.to(x.dtype)
-    x = F.conv2d(x[None], k.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, 5), groups=c)
-    x = F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(5, 0), groups=c)
-    return x[0]
-
-
-def ssim(a, b, c1=0.01**2, c2=0.03**2):  # [C, H, W] -> scalar
-    mu_a, mu_b = _blur(a), _blur(b)
-    saa, sbb, sab = _blur(a * a) - mu_a**2, _blur(b * b) - mu_b**2, _blur(a * b) - mu_a * mu_b
-    s = ((2 * mu_a * mu_b + c1) * (2 * sab + c2)) / ((mu_a**2 + mu_b**2 + c1) * (saa + sbb + c2))
-    return s.mean()
-
-
 def iteration_setup(n, w, h):
     means, quats, scales, opac, colors, viewmat, K = surface_scene(n, w, h, seed=3)
     # trainable parameters in their usual unconstrained form, SH degree 1
@@ -172,12 +148,12 @@ def iteration(params, views, K, opt, w, h, threads):
         )
         rgb = out["rgb"].permute(2, 0, 1)
         l1 = (rgb - rgb_gt).abs().mean()
-        lrend = 0.8 * l1 + 0.2 * (1 - ssim(rgb, rgb_gt))
+        lrend = 0.8 * l1 + 0.2 * (1 - ssim(rgb, rgb_gt, num_threads=threads))
         lnormal = (1 - (out["normal"] * n_gt).sum(-1).abs()).mean()
         loss = loss + lrend + 0.05 * lnormal
     loss.backward()
     opt.step()
-    return float(loss)
+    return float(loss.detach())
 
 
 def time_iteration(n, w, h, threads, reps=10):

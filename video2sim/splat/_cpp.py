@@ -50,6 +50,7 @@ def _build_key() -> str:
     h.update(torch.__version__.encode())
     h.update(sys.version.encode())
     h.update(_cpu_flags().encode())
+    h.update(os.environ.get("VIDEO2SIM_SPLAT_CFLAGS", "").encode())
     return h.hexdigest()[:12]
 
 
@@ -94,7 +95,7 @@ def load_extension(verbose: bool = False):
             _ext = load(
                 name=f"video2sim_splat_{key}",
                 sources=[str(_SRC)],
-                extra_cflags=["-O3", "-march=native", "-std=c++17", "-fno-math-errno", "-Wno-psabi"],
+                extra_cflags=["-O3", "-march=native", "-std=c++17", "-fno-math-errno", "-Wno-psabi"] + os.environ.get("VIDEO2SIM_SPLAT_CFLAGS", "").split(),
                 build_directory=str(build),
                 verbose=verbose,
             )

@@ -14,6 +14,9 @@
 // Everything is templated on the scalar type (float for speed, double for gradcheck).
 
 #include <torch/extension.h>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 #include <algorithm>
 #include <atomic>
@@ -85,10 +88,38 @@ inline __attribute__((always_inline)) VT<float>::type vexp(VT<float>::type x) {
     std::memcpy(&scale, &bits, sizeof(V));
     return y * scale;
 }
+// 1 / x: on AVX-512 a 14-bit estimate refined by one Newton step (~1 ulp), else a division
+inline __attribute__((always_inline)) VT<float>::type vrcp(VT<float>::type x) {
+#if defined(__AVX512F__)
+    typedef VT<float>::type V;
+    V r = (V)_mm512_rcp14_ps((__m512)x);
+    return r * (2.0f - x * r);
+#else
+    return 1.0f / x;
+#endif
+}
+inline __attribute__((always_inline)) VT<double>::type vrcp(VT<double>::type x) { return 1.0 / x; }
+
 inline __attribute__((always_inline)) VT<double>::type vexp(VT<double>::type x) {
     VT<double>::type y;
     for (int i = 0; i < 16; ++i) y[i] = std::exp(x[i]);
     return y;
+}
+
+// true when any lane of a comparison result (all-ones / zero lanes) is set
+template <typename M> inline __attribute__((always_inline)) bool any_lane(const M &m) {
+#if defined(__AVX512F__)
+    if constexpr (sizeof(M) == 64) {
+        __m512i x;
+        std::memcpy(&x, &m, 64);
+        return _mm512_test_epi32_mask(x, x) != 0;
+    }
+#endif
+    long long x[sizeof(M) / 8];
+    std::memcpy(x, &m, sizeof(M));
+    for (unsigned i = 0; i < sizeof(M) / 8; ++i)
+        if (x[i]) return true;
+    return false;
 }
 
 template <typename V> inline __attribute__((always_inline)) V lanes_plus(double base) {
@@ -97,10 +128,17 @@ template <typename V> inline __attribute__((always_inline)) V lanes_plus(double 
     return v;
 }
 
-template <typename S, typename V> inline S hsum(const V &v) {
-    S s = 0;
-    for (int i = 0; i < 16; ++i) s += v[i];
-    return s;
+// Horizontal sum as a tree of half-width shuffles (a plain loop would be 15 dependent
+// scalar adds: without -ffast-math the compiler may not reassociate them).
+template <typename S, typename V> inline __attribute__((always_inline)) S hsum(const V &v) {
+    typedef S V8 __attribute__((vector_size(8 * sizeof(S))));
+    typedef S V4 __attribute__((vector_size(4 * sizeof(S))));
+    typedef S V2 __attribute__((vector_size(2 * sizeof(S))));
+    V8 a = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
+           __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
+    V4 b = __builtin_shufflevector(a, a, 0, 1, 2, 3) + __builtin_shufflevector(a, a, 4, 5, 6, 7);
+    V2 c = __builtin_shufflevector(b, b, 0, 1) + __builtin_shufflevector(b, b, 2, 3);
+    return c[0] + c[1];
 }
 
 // ---------------------------------------------------------------- thread pool
@@ -280,7 +318,7 @@ inline __attribute__((always_inline)) void eval_row(const S *p, const typename V
     V hx = X * p[0] + cx, hy = X * p[1] + cy, hz = X * p[2] + cz;
     const S tiny = S(1e-30);
     hz = (hz < tiny && hz > -tiny) ? splat<V>(tiny) : hz;
-    e.inv = S(1) / hz;
+    e.inv = vrcp(hz);
     e.u = hx * e.inv;
     e.v = hy * e.inv;
     e.rho3 = e.u * e.u + e.v * e.v;
@@ -328,25 +366,32 @@ void bin_tiles(int64_t N, const S *proj, const std::vector<Support> &sup, int W,
                std::vector<int32_t> &offsets, std::vector<int32_t> &ids) {
     const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
     std::vector<int64_t> cnt(N + 1, 0);
-    auto for_tiles = [&](int64_t i, const std::function<void(int)> &emit) {
-        const Support &sp = sup[i];
-        if (!sp.valid) return;
-        for (int ty = sp.y0 / TILE; ty <= sp.y1 / TILE; ++ty)
-            for (int tx = sp.x0 / TILE; tx <= sp.x1 / TILE; ++tx)
-                if (touches(sp, tx * TILE, tx * TILE + TILE, ty * TILE, ty * TILE + TILE)) emit(ty * tw + tx);
-    };
+    // tiles of each splat, found once: a splat with a single-tile box needs no test
+    std::vector<std::vector<int32_t>> per_chunk((N + 511) / 512);
     parallel_items(
-        nthreads, N, [&](int, int64_t i) { for_tiles(i, [&](int) { cnt[i + 1]++; }); }, 512);
+        nthreads, (int64_t)per_chunk.size(),
+        [&](int, int64_t ch) {
+            std::vector<int32_t> &out = per_chunk[ch];
+            for (int64_t i = ch * 512; i < std::min<int64_t>(N, ch * 512 + 512); ++i) {
+                const Support &sp = sup[i];
+                if (!sp.valid) continue;
+                const int tx0 = sp.x0 / TILE, tx1 = sp.x1 / TILE, ty0 = sp.y0 / TILE, ty1 = sp.y1 / TILE;
+                const bool single = tx0 == tx1 && ty0 == ty1;
+                for (int ty = ty0; ty <= ty1; ++ty)
+                    for (int tx = tx0; tx <= tx1; ++tx)
+                        if (single || touches(sp, tx * TILE, tx * TILE + TILE, ty * TILE, ty * TILE + TILE)) {
+                            out.push_back(ty * tw + tx);
+                            cnt[i + 1]++;
+                        }
+            }
+        });
     for (int64_t i = 0; i < N; ++i) cnt[i + 1] += cnt[i];
     const int64_t M = cnt[N];
     std::vector<int32_t> pair_tile(M);
-    parallel_items(
-        nthreads, N,
-        [&](int, int64_t i) {
-            int64_t k = cnt[i];
-            for_tiles(i, [&](int t) { pair_tile[k++] = t; });
-        },
-        512);
+    for (size_t ch = 0; ch < per_chunk.size(); ++ch)
+        if (!per_chunk[ch].empty())
+            std::memcpy(pair_tile.data() + cnt[std::min<int64_t>(N, (int64_t)ch * 512)], per_chunk[ch].data(),
+                        per_chunk[ch].size() * sizeof(int32_t));
     offsets.assign(nt + 1, 0);
     for (int64_t k = 0; k < M; ++k) offsets[pair_tile[k] + 1]++;
     for (int t = 0; t < nt; ++t) offsets[t + 1] += offsets[t];
@@ -389,6 +434,11 @@ void raster_fwd(const S *proj, const std::vector<int32_t> &offsets, const std::v
         const int32_t beg = offsets[t], end = offsets[t + 1];
         for (int32_t k = beg; k < end && alive_rows > 0; ++k) {
             const S *p = proj + PSTRIDE * (int64_t)ids[k];
+            if (k + 2 < end) { // records are gathered by id: hide the cache misses
+                const S *pn = proj + PSTRIDE * (int64_t)ids[k + 2];
+                __builtin_prefetch(pn);
+                __builtin_prefetch(pn + PSTRIDE - 1);
+            }
             const int r0 = std::max(0, (int)p[22] - y0), r1 = std::min(nrows - 1, (int)p[23] - y0);
             const S pos = S(k - beg);
             for (int r = r0; r <= r1; ++r) {
@@ -397,6 +447,7 @@ void raster_fwd(const S *proj, const std::vector<int32_t> &offsets, const std::v
                 eval_row<S>(p, X, S(y0 + r + 0.5), e);
                 const V Tn = T[r] * (S(1) - e.a);
                 auto cand = (e.a >= S(ALPHA_MIN)) & (done[r] == S(0));
+                if (!any_lane(cand)) continue; // the splat misses this row of the tile
                 auto stop = cand & (Tn < S(T_MIN));
                 auto inc = cand & (Tn >= S(T_MIN));
                 done[r] = stop ? splat<V>(S(1)) : done[r];
@@ -480,6 +531,13 @@ void raster_bwd(const S *proj, const std::vector<int32_t> &offsets, const std::v
         for (int32_t k = beg + (int32_t)tile_last; k >= beg; --k) {
             const int64_t sid = ids[k];
             const S *p = proj + PSTRIDE * sid;
+            if (k - 2 >= beg) {
+                const int64_t sn = ids[k - 2];
+                __builtin_prefetch(proj + PSTRIDE * sn);
+                __builtin_prefetch(proj + PSTRIDE * sn + PSTRIDE - 1);
+                __builtin_prefetch(gout + GSTRIDE * sn, 1);
+                __builtin_prefetch(gout + GSTRIDE * sn + GSTRIDE - 1, 1);
+            }
             const int r0 = std::max(0, (int)p[22] - y0), r1 = std::min(nrows - 1, (int)p[23] - y0);
             const S pos = S(k - beg);
             V gA0 = splat<V>(S(0)), gA1 = gA0, gA2 = gA0, gB0 = gA0, gB1 = gA0, gB2 = gA0, gC0 = gA0, gC1 = gA0,
@@ -492,15 +550,16 @@ void raster_bwd(const S *proj, const std::vector<int32_t> &offsets, const std::v
                 const S y = S(y0 + r + 0.5);
                 eval_row<S>(p, X, y, e);
                 auto inc = (e.a >= S(ALPHA_MIN)) & (last[r] >= pos);
-                const V one_m_a = S(1) - e.a;
-                const V Ti = inc ? T[r] / one_m_a : T[r];
+                if (!any_lane(inc)) continue; // no pixel of this row took the splat
+                const V inv_1ma = vrcp(S(1) - e.a);
+                const V Ti = inc ? T[r] * inv_1ma : T[r];
                 const V w = inc ? e.a * Ti : splat<V>(S(0));
                 const V Wk = Atot[r] - Wsuf[r] - w; // sum_{j<k} w_j
                 const V Mk = Dtot[r] - Zsuf[r] - w * e.z; // sum_{j<k} w_j z_j
                 const V gdist_w = S(2) * (e.z * Wk - Mk) + S(2) * (Zsuf[r] - e.z * Wsuf[r]);
                 const V gw = g[0][r] * p[15] + g[1][r] * p[16] + g[2][r] * p[17] + g[5][r] * p[18] + g[6][r] * p[19] +
                              g[7][r] * p[20] + g[3][r] + g[4][r] * e.z + g[8][r] * gdist_w;
-                V galpha = Ti * gw - Ssuf[r] / one_m_a;
+                V galpha = Ti * gw - Ssuf[r] * inv_1ma;
                 V gz = g[4][r] * w + g[8][r] * (S(2) * w * (Wk - Wsuf[r]));
                 gz = (medi[r] == pos) ? gz + g[9][r] : gz;
                 galpha = inc ? galpha : splat<V>(S(0));
@@ -722,7 +781,48 @@ std::vector<torch::Tensor> backward(torch::Tensor gimg, torch::Tensor means, tor
     return {gmeans, gquats, gscales, gopac, gcolors, gview};
 }
 
+// Separable 'same' convolution of x [C, H, W] with a 1D kernel k [taps] (odd) along W
+// then H, zero padding. With a symmetric kernel the operation is self-adjoint, so the
+// same call gives the backward (used for the SSIM windows).
+torch::Tensor blur_separable(torch::Tensor x, torch::Tensor k, int64_t nthreads) {
+    TORCH_CHECK(x.dim() == 3 && x.is_contiguous() && x.device().is_cpu(), "x must be a contiguous [C, H, W] CPU tensor");
+    TORCH_CHECK(k.dim() == 1 && k.size(0) % 2 == 1 && k.scalar_type() == x.scalar_type(), "k must be [odd taps]");
+    const int64_t C = x.size(0), H = x.size(1), W = x.size(2), R = k.size(0) / 2;
+    torch::Tensor tmp = torch::empty_like(x), out = torch::empty_like(x);
+    AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "blur_separable", [&] {
+        const scalar_t *kp = k.data_ptr<scalar_t>();
+        const scalar_t *xp = x.data_ptr<scalar_t>();
+        scalar_t *tp = tmp.data_ptr<scalar_t>(), *op = out.data_ptr<scalar_t>();
+        // rows of all channels: horizontal pass
+        parallel_items((int)nthreads, C * H, [&](int, int64_t row) {
+            const scalar_t *__restrict__ in = xp + row * W;
+            scalar_t *__restrict__ o = tp + row * W;
+            for (int64_t i = 0; i < W; ++i) o[i] = 0;
+            for (int64_t j = -R; j <= R; ++j) {
+                const scalar_t g = kp[j + R];
+                const int64_t lo = std::max<int64_t>(0, -j), hi = std::min<int64_t>(W, W - j);
+                for (int64_t i = lo; i < hi; ++i) o[i] += g * in[i + j];
+            }
+        }, 16);
+        // vertical pass
+        parallel_items((int)nthreads, C * H, [&](int, int64_t row) {
+            const int64_t c = row / H, y = row % H;
+            scalar_t *__restrict__ o = op + row * W;
+            for (int64_t i = 0; i < W; ++i) o[i] = 0;
+            for (int64_t j = -R; j <= R; ++j) {
+                const int64_t yy = y + j;
+                if (yy < 0 || yy >= H) continue;
+                const scalar_t g = kp[j + R];
+                const scalar_t *__restrict__ in = tp + (c * H + yy) * W;
+                for (int64_t i = 0; i < W; ++i) o[i] += g * in[i];
+            }
+        }, 16);
+    });
+    return out;
+}
+
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+    m.def("blur_separable", &blur_separable, "separable same-size convolution (zero padding)");
     m.def("forward", &forward, "2DGS CPU rasteriser forward");
     m.def("backward", &backward, "2DGS CPU rasteriser backward");
 }

@@ -1,0 +1,168 @@
+"""`video2sim analyze --init-only`: preprocessing, segmentation and motion-axis
+initialisation (paper Sec. 4.2-4.3, "Ours (w/o optim)"), written as DESIGN.md's analysis."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from video2sim.capture import Capture, write_label_map
+from video2sim.errors import UserError
+from video2sim.flow import make_flow
+from video2sim.geometry import project
+from video2sim.initialise import AxisConfig, PartMotion, init_part
+from video2sim.screw import apply
+from video2sim.segment import (SegConfig, clean_labels, extend_group, free_space_evidence, group_rigid, hypothesis_labels,
+                               moving_candidates)
+from video2sim.tracks import Tracks, chain, depth_at, seed_grid
+
+
+@dataclass
+class InitConfig:
+    track_stride: int = 2
+    reseed_every: int = 8  # frames between keyframes where new tracks start
+    seg: SegConfig = field(default_factory=SegConfig)
+    axis: AxisConfig = field(default_factory=AxisConfig)
+    flow_model: str | None = None
+
+
+@dataclass
+class InitResult:
+    parts: list[PartMotion]
+    labels: list[np.ndarray]  # [N] label maps [H, W], 0 static, k = parts[k-1]
+    timing: dict
+    tracks: dict  # per part id: X0 [M, 3], Xt [M, N, 3] (NaN = invalid) correspondences
+
+
+def _seed_depth(tr: Tracks, depths: list[np.ndarray]) -> np.ndarray:
+    """[M] depth of each track at its seed frame."""
+    out = np.zeros(len(tr.seed_frame), np.float32)
+    for f in np.unique(tr.seed_frame):
+        m = tr.seed_frame == f
+        out[m] = depth_at(depths[f], tr.uv[m, f])
+    return out
+
+
+def _progress(it, desc, enable=True, **kw):
+    return tqdm(it, desc=desc, disable=not enable, leave=False, **kw)
+
+
+def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult:
+    t0 = time.perf_counter()
+    if cap.c2w_cv is None:
+        raise UserError(f"{cap.root} has no camera poses: add transform_matrix per frame or use a loader that "
+                        "estimates poses (see video2sim/poses.py)")
+    n = cap.num_frames
+    if n < 3:
+        raise UserError(f"{cap.root} has {n} frames: a motion analysis needs at least 3")
+    images = [cap.image(i) for i in _progress(range(n), "load frames", progress)]
+    depths = [cap.depth(i) for i in range(n)]
+    for i, d in enumerate(depths):
+        if (d > 0).mean() < 0.05:
+            raise UserError(f"frame {i} has almost no valid depth ({(d > 0).mean():.1%}): check the depth files")
+    c2w = cap.c2w_cv
+    flow = make_flow(cfg.flow_model)
+    fw, bw = [], []
+    for i in _progress(range(n - 1), "optical flow", progress):
+        fw.append(flow(images[i], images[i + 1]))
+        bw.append(flow(images[i + 1], images[i]))
+    t_pre = time.perf_counter()
+
+    # tracks from frame 0, and re-seeded at keyframes to follow parts whose tracks die
+    seeds = {0: seed_grid(depths[0], cfg.track_stride)}
+    for f in range(cfg.reseed_every, n - 2, cfg.reseed_every):
+        seeds[f] = seed_grid(depths[f], cfg.track_stride + 1)
+    tr_all = chain(fw, bw, depths, cap.K, c2w, seeds, both_ways=False)
+    z_seed = _seed_depth(tr_all, depths)
+    first = tr_all.seed_frame == 0
+    tr = Tracks(tr_all.uv[first], tr_all.xyz[first], tr_all.seed_frame[first])
+    z0 = z_seed[first]
+    cand = moving_candidates(tr, z0, cfg.seg, free_space_evidence(tr, depths, cap.K, c2w, cfg.seg))
+    groups = [extend_group(tr_all, g, z_seed, cfg.seg) for g in group_rigid(tr, cand, z0, cfg.seg)]
+    motions: list[PartMotion] = []
+    kept = []
+    from video2sim.icp import frame_cloud
+
+    clouds = [frame_cloud(d, cap.K, c2w[i]) for i, d in enumerate(depths)]
+    for g in _progress(groups, "axis init", progress):
+        if len(g.T) < 3:
+            continue
+        pm = init_part(tr, g.tracks, g.T, z0, cfg.axis, clouds, cap.K, c2w)
+        if pm.motion_type is None:
+            continue
+        motions.append(pm)
+        kept.append(g)
+    t_init = time.perf_counter()
+
+    # dense labels: frame 0 inside the dilated track footprint, then every frame
+    h, w = depths[0].shape
+    ker = np.ones((2 * cfg.seg.region_dilate_px + 1,) * 2, np.uint8)
+    splat = np.zeros((h, w), np.uint8)
+    for g in kept:
+        uv = np.floor(tr.uv[g.tracks, 0]).astype(int)
+        splat[uv[:, 1], uv[:, 0]] = 1
+    region0 = cv2.dilate(splat, ker) > 0
+    Ms = [pm.transforms() for pm in motions]
+    lab0 = clean_labels(hypothesis_labels(0, depths, cap.K, c2w, Ms, region0, cfg.seg), len(motions),
+                        cfg.seg.min_part_pixels)
+    keep = [k for k in range(1, len(motions) + 1) if (lab0 == k).sum() >= cfg.seg.min_part_pixels]
+    remap = np.zeros(len(motions) + 1, np.int32)
+    remap[keep] = np.arange(1, len(keep) + 1)
+    motions = [motions[k - 1] for k in keep]
+    kept = [kept[k - 1] for k in keep]
+    Ms = [Ms[k - 1] for k in keep]
+    lab0 = remap[lab0]
+    from video2sim.geometry import backproject
+
+    P0 = backproject(depths[0], cap.K, c2w[0])
+    labels = [lab0]
+    for t in _progress(range(1, n), "segmentation", progress):
+        region = np.zeros((h, w), np.uint8)
+        for k, M in enumerate(Ms, start=1):
+            pts = P0[lab0 == k]
+            uv, z = project(apply(M[t], pts), cap.K, c2w[t])
+            ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            px = np.floor(uv[ok]).astype(int)
+            region[px[:, 1], px[:, 0]] = 1
+            region[lab0 == k] = 1
+        region = cv2.dilate(region, ker) > 0
+        labels.append(clean_labels(hypothesis_labels(t, depths, cap.K, c2w, Ms, region, cfg.seg), len(Ms),
+                                   cfg.seg.min_part_pixels))
+    t_seg = time.perf_counter()
+    track_out = {k: {"X0": tr.xyz[g.tracks, 0], "Xt": tr.xyz[g.tracks]} for k, g in enumerate(kept, start=1)}
+    timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
+              "total_s": t_seg - t0}
+    return InitResult(motions, labels, timing, track_out)
+
+
+def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None) -> None:
+    """analysis.json + segmentation/ + init/tracks.npz into ``out`` (atomically: temp dir, then rename)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        (tmp / "segmentation").mkdir()
+        for i, lab in enumerate(res.labels):
+            write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
+        parts = [pm.as_json(k, int((res.labels[0] == k).sum())) for k, pm in enumerate(res.parts, start=1)]
+        timing = {**res.timing, **(extra_timing or {})}
+        doc = {"version": 1, "frame": "world", "units": {"length": "m", "angle": "rad"}, "parts": parts,
+               "init": {"parts": parts}, "timing": timing}
+        (tmp / "analysis.json").write_text(json.dumps(doc, indent=1))
+        (tmp / "init").mkdir()
+        np.savez_compressed(tmp / "init" / "tracks.npz",
+                            **{f"part{k}_{name}": v for k, d in res.tracks.items() for name, v in d.items()})
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -1,0 +1,187 @@
+"""Registration of a part's frame-0 points onto a later frame's depth along a known screw
+axis (1 DOF for R / T, 2 for RT): point-to-plane Gauss-Newton with nearest neighbours.
+It follows a part after its flow tracks die and refines the track-based joint values; an
+axis-constrained fit does not slide along a flat door the way free 6-DOF ICP does."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from video2sim.geometry import backproject, project, screw_transform
+from video2sim.screw import apply
+
+
+def depth_normals(points: np.ndarray) -> np.ndarray:
+    """Per-pixel normals [H, W, 3] from back-projected points [H, W, 3] (central differences)."""
+    dx = np.zeros_like(points)
+    dy = np.zeros_like(points)
+    dx[:, 1:-1] = points[:, 2:] - points[:, :-2]
+    dy[1:-1] = points[2:] - points[:-2]
+    n = np.cross(dx, dy)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+
+
+def frame_cloud(depth: np.ndarray, K: np.ndarray, c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points [H, W, 3], normals [H, W, 3] and validity [H, W] of one frame."""
+    P = backproject(depth, K, c2w)
+    N = depth_normals(P)
+    valid = depth > 0
+    v = valid.copy()
+    v[:, 1:-1] &= valid[:, 2:] & valid[:, :-2]
+    v[1:-1] &= valid[2:] & valid[:-2]
+    v[[0, -1], :] = False
+    v[:, [0, -1]] = False
+    return P, N, v
+
+
+def register_joint(src: np.ndarray, direction, point, kind: str, x0: np.ndarray, cloud, K, c2w,
+                   max_dist: float = 0.03, iters: int = 12, margin_px: int = 10) -> tuple[np.ndarray, float]:
+    """Joint values x = [phi] (R), [alpha] (T) or [phi, alpha] (RT) that carry src [P, 3]
+    (frame 0) onto the frame's surface ``cloud`` = frame_cloud(...). Returns (x, inlier fraction)."""
+    P, N, valid = cloud
+    h, w = valid.shape
+    x = np.array(x0, float)
+
+    def T_of(xv):
+        phi = xv[0] if kind in ("R", "RT") else 0.0
+        alpha = xv[-1] if kind in ("T", "RT") else 0.0
+        return screw_transform(direction, point, phi, alpha)
+
+    uv, z = project(apply(T_of(x), src), K, c2w)
+    ok = (z > 0) & (uv[:, 0] >= -margin_px) & (uv[:, 0] < w + margin_px) & (uv[:, 1] >= -margin_px) & (uv[:, 1] < h + margin_px)
+    if ok.sum() < 10:
+        return x, 0.0
+    x0p, y0p = np.clip(np.floor(uv[ok].min(0)).astype(int) - margin_px, 0, None)
+    x1p, y1p = np.ceil(uv[ok].max(0)).astype(int) + margin_px
+    sub = np.zeros_like(valid)
+    sub[y0p:y1p, x0p:x1p] = True
+    sub &= valid
+    tgt, nrm = P[sub], N[sub]
+    if len(tgt) < 20:
+        return x, 0.0
+    tree = cKDTree(tgt)
+    frac = 0.0
+    eps = 1e-4
+    for it in range(iters):
+        Q = apply(T_of(x), src)
+        dist, j = tree.query(Q, distance_upper_bound=max_dist)
+        m = np.isfinite(dist)
+        frac = float(m.mean())
+        if m.sum() < 10:
+            return x, frac
+        r = np.einsum("ij,ij->i", Q[m] - tgt[j[m]], nrm[j[m]])
+        J = np.zeros((m.sum(), len(x)))
+        for k in range(len(x)):
+            dx = np.zeros_like(x)
+            dx[k] = eps
+            Qk = apply(T_of(x + dx), src[m])
+            J[:, k] = (np.einsum("ij,ij->i", Qk - tgt[j[m]], nrm[j[m]]) - r) / eps
+        wgt = 1.0 / np.maximum(1.0, np.abs(r) / 0.005)  # Huber-like
+        step = np.linalg.lstsq(J * wgt[:, None], -r * wgt, rcond=None)[0]
+        x = x + step
+        if np.abs(step).max() < 1e-5:
+            break
+    return x, frac
+
+
+def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
+    """Projective association: transformed points Q [P, 3] with normals nQ [P, 3] -> the
+    frame's surface point and normal at their pixel, kept where visible, front-facing and
+    within max_dist in depth. Returns (mask [P], target points [p, 3], normals [p, 3])."""
+    P, N, valid = cloud
+    h, w = valid.shape
+    uv, z = project(Q, K, c2w)
+    x = np.floor(uv[:, 0]).astype(int)
+    y = np.floor(uv[:, 1]).astype(int)
+    m = (z > 0) & (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    idx = np.flatnonzero(m)
+    m[idx] = valid[y[idx], x[idx]]
+    idx = np.flatnonzero(m)
+    tgt = P[y[idx], x[idx]]
+    cam = c2w[:3, 3]
+    facing = np.einsum("ij,ij->i", nQ[idx], cam - Q[idx]) > 0
+    close = np.abs(np.einsum("ij,ij->i", tgt - Q[idx], (Q[idx] - cam) / np.linalg.norm(Q[idx] - cam, axis=1, keepdims=True))) < max_dist
+    keep = facing & close
+    m[idx[~keep]] = False
+    idx = idx[keep]
+    return m, P[y[idx], x[idx]], N[y[idx], x[idx]]
+
+
+def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
+                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03):
+    """Refine one screw axis and all per-frame joint values against every frame's depth
+    (point-to-plane, projective association, Huber weights), alternating per-frame joint
+    updates with axis updates. src [P, 3] / src_n [P, 3]: the part at frame 0.
+    Returns (direction, point, phi [N], alpha [N])."""
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    q = np.asarray(point, float).copy()
+    phi, alpha = phi.copy(), alpha.copy()
+    n = len(phi)
+    use_phi, use_alpha = kind in ("R", "RT"), kind in ("T", "RT")
+    a = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
+
+    def residuals(dv, qv, t, ph, al, assoc=None):
+        T = screw_transform(dv, qv, ph, al)
+        Q = apply(T, src)
+        nQ = src_n @ T[:3, :3].T
+        if assoc is None:
+            assoc = _assoc(Q, nQ, clouds[t], K, c2w[t], max_dist)
+        m, tgt, nt = assoc
+        return np.einsum("ij,ij->i", Q[m] - tgt, nt), assoc
+
+    eps = 1e-5
+    for _ in range(rounds):
+        # per-frame joint values, axis fixed
+        for t in range(1, n):
+            x = np.array([v for v, u in ((phi[t], use_phi), (alpha[t], use_alpha)) if u])
+            for _ in range(4):
+                r, assoc = residuals(d, q, t, phi[t], alpha[t])
+                if len(r) < 10:
+                    break
+                J = []
+                for k in range(len(x)):
+                    xp = x.copy()
+                    xp[k] += eps
+                    ph = xp[0] if use_phi else 0.0
+                    al = xp[-1] if use_alpha else 0.0
+                    J.append((residuals(d, q, t, ph, al, assoc)[0] - r) / eps)
+                J = np.stack(J, 1)
+                wgt = 1.0 / np.maximum(1.0, np.abs(r) / 0.005)
+                step = np.linalg.lstsq(J * wgt[:, None], -r * wgt, rcond=None)[0]
+                x = x + step
+                if use_phi:
+                    phi[t] = x[0]
+                if use_alpha:
+                    alpha[t] = x[-1]
+                if np.abs(step).max() < 1e-5:
+                    break
+        # axis (2 direction + 2 position parameters), joint values fixed
+        e1 = np.cross(d, a)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+
+        def axis_of(p):
+            dv = d + p[0] * e1 + p[1] * e2
+            return dv / np.linalg.norm(dv), q + p[2] * e1 + p[3] * e2
+
+        frames = [t for t in range(1, n) if abs(phi[t]) > 0.05 or abs(alpha[t]) > 0.01]
+        if not frames:
+            break
+        base = [residuals(d, q, t, phi[t], alpha[t]) for t in frames]
+        r = np.concatenate([b[0] for b in base])
+        if len(r) < 10:
+            break
+        nparam = 4 if use_phi else 2
+        J = np.zeros((len(r), nparam))
+        for k in range(nparam):
+            p = np.zeros(4)
+            p[k] = eps
+            dv, qv = axis_of(p)
+            J[:, k] = (np.concatenate([residuals(dv, qv, t, phi[t], alpha[t], b[1])[0] for t, b in zip(frames, base)]) - r) / eps
+        wgt = 1.0 / np.maximum(1.0, np.abs(r) / 0.005)
+        step = np.linalg.lstsq(J * wgt[:, None], -r * wgt, rcond=None)[0]
+        p = np.zeros(4)
+        p[:nparam] = step
+        d, q = axis_of(p)
+    return d, q, phi, alpha

@@ -1,0 +1,287 @@
+"""Moving-part segmentation (replacing FlowI-SAM, paper Sec. 4.2) from depth + poses + tracks.
+
+1. Candidates: tracks whose 3D position, after ego-motion compensation (world frame),
+   leaves its seed position by more than 2 cm + 3 % of depth in several frames — motion
+   decided over long baselines, not per frame pair (DESIGN.md "Known hard parts").
+2. Rigid groups: sequential RANSAC on rigid transforms over candidate tracks (at the frame
+   of largest motion), refined per frame with Kabsch and re-checked over the whole video.
+3. Dense labels: each pixel of frame t is tested against every motion hypothesis (static,
+   and each part's per-frame transform): its 3D point is carried to other frames and must
+   agree with their depth; seeing *through* where the point should be (free-space
+   violation) is strong evidence against. Membership follows rigid-motion and depth
+   consistency, not flow magnitude; ambiguous pixels (near hinges) take the majority label
+   of their confident neighbours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from video2sim.screw import apply, kabsch, ransac_rigid
+from video2sim.tracks import Tracks
+
+
+@dataclass
+class SegConfig:
+    cand_abs: float = 0.02  # m
+    cand_rel: float = 0.03  # of depth
+    cand_min_frames: int = 3
+    fit_abs: float = 0.012  # rigid-fit inlier threshold, m
+    fit_rel: float = 0.012  # of depth
+    min_group_tracks: int = 12
+    ransac_iters: int = 300
+    max_groups: int = 12
+    hyp_frames: int = 12  # frames each pixel is checked against
+    depth_abs: float = 0.015  # depth agreement, m
+    depth_rel: float = 0.02  # of depth
+    region_dilate_px: int = 15
+    min_part_pixels: int = 40  # at frame 0, full resolution
+
+
+@dataclass
+class Group:
+    tracks: np.ndarray  # [G] track indices
+    T: dict = field(default_factory=dict)  # frame -> [4, 4] transform from frame 0
+
+
+def _thresh(z: np.ndarray, a: float, r: float) -> np.ndarray:
+    return a + r * z
+
+
+def free_space_evidence(tr: Tracks, depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, cfg: SegConfig) -> np.ndarray:
+    """[M, N] bool: evidence, from depth and poses alone, that the track's point moved by frame t:
+    frame t sees *through* its frame-0 point (the whole 3x3 neighbourhood lies behind it), or
+    frame 0 sees through its frame-t position. Being occluded is no evidence (flow spilling
+    from an occluder onto the background it covers must not count)."""
+    from video2sim.geometry import project
+
+    X0 = tr.xyz[:, 0]
+    out = np.zeros(tr.xyz.shape[:2], bool)
+    ker = np.ones((3, 3), np.uint8)
+
+    def behind(points, t):
+        uv, z = project(points, K, c2w[t])
+        d = depths[t]
+        lo = _sample_depth(cv2.erode(np.where(d > 0, d, 1e4).astype(np.float32), ker), uv)
+        return np.isfinite(lo) & (lo < 1e3) & (z > 0) & (lo > z + cfg.depth_abs + cfg.depth_rel * z)
+
+    for t in range(1, tr.xyz.shape[1]):
+        ok = np.isfinite(tr.xyz[:, t, 0])
+        ev = behind(X0, t)
+        ev2 = np.zeros(len(X0), bool)
+        ev2[ok] = behind(tr.xyz[ok, t], 0)
+        out[:, t] = ok & (ev | ev2)
+    return out
+
+
+def moving_candidates(tr: Tracks, z0: np.ndarray, cfg: SegConfig, evidence: np.ndarray | None = None) -> np.ndarray:
+    """[M] bool: tracks (seeded at frame 0) displaced in the world frame over long baselines
+    in frames that also carry free-space evidence of motion."""
+    disp = np.linalg.norm(tr.xyz - tr.xyz[:, :1], axis=2)  # [M, N]
+    thr = _thresh(z0, cfg.cand_abs, cfg.cand_rel)[:, None]
+    big = np.nan_to_num(disp, nan=0.0) > thr
+    if evidence is not None:
+        big &= evidence
+    return big.sum(1) >= cfg.cand_min_frames
+
+
+def _per_frame_transforms(tr: Tracks, idx: np.ndarray, thr: np.ndarray, rng) -> dict:
+    """Kabsch per frame over the group's tracks valid there (RANSAC-robust)."""
+    out = {0: np.eye(4)}
+    X0 = tr.xyz[idx, 0]
+    for t in range(1, tr.xyz.shape[1]):
+        m = np.isfinite(tr.xyz[idx, t, 0])
+        if m.sum() < 6:
+            continue
+        T, inl = ransac_rigid(X0[m], tr.xyz[idx[m], t], thr[idx[m]], iters=50, rng=rng)
+        if inl.sum() >= max(6, 0.3 * m.sum()):
+            out[t] = kabsch(X0[m][inl], tr.xyz[idx[m], t][inl])
+    return out
+
+
+def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, seed: int = 0) -> list[Group]:
+    """Sequential RANSAC: peel off the largest rigidly moving group of candidates, repeat."""
+    rng = np.random.default_rng(seed)
+    thr = _thresh(z0, cfg.fit_abs, cfg.fit_rel)
+    thr_c = _thresh(z0, cfg.cand_abs, cfg.cand_rel)
+    disp = np.nan_to_num(np.linalg.norm(tr.xyz - tr.xyz[:, :1], axis=2), nan=0.0)
+    left = np.flatnonzero(cand)
+    groups: list[Group] = []
+    X0 = tr.xyz[:, 0]
+    while len(left) >= cfg.min_group_tracks and len(groups) < cfg.max_groups:
+        best_inl = None
+        for _ in range(cfg.ransac_iters // 10):
+            s = rng.choice(left)
+            j = int(np.argmax(disp[s]))
+            # only tracks that are displaced at frame j can support a motion hypothesis there
+            movers = left[disp[left, j] > thr_c[left]]
+            near = movers[np.linalg.norm(X0[movers] - X0[s], axis=1) < 0.25]
+            if len(near) < 3:
+                continue
+            for _ in range(10):
+                pick = rng.choice(near, 3, replace=False)
+                T = kabsch(X0[pick], tr.xyz[pick, j])
+                res = np.linalg.norm(apply(T, X0[movers]) - tr.xyz[movers, j], axis=1)
+                inl = movers[res < thr[movers]]
+                if best_inl is None or len(inl) > len(best_inl):
+                    best_inl = inl
+        if best_inl is None or len(best_inl) < cfg.min_group_tracks:
+            break
+        members = best_inl
+        for _ in range(2):  # refine over all frames, re-check membership
+            T = _per_frame_transforms(tr, members, thr, rng)
+            res = np.full((len(left), tr.xyz.shape[1]), np.nan)
+            moved = np.zeros((len(left), tr.xyz.shape[1]), bool)
+            for t, Tt in T.items():
+                pred = apply(Tt, X0[left])
+                res[:, t] = np.linalg.norm(pred - tr.xyz[left, t], axis=1)
+                moved[:, t] = np.linalg.norm(pred - X0[left], axis=1) > thr_c[left]
+            ok = np.isfinite(res)
+            med = np.array([np.median(r[o]) if o.any() else np.inf for r, o in zip(res, ok)])
+            # evidence: frames where the hypothesis moves the track and the track follows
+            follows = ((res < thr[left, None]) & moved & ok).sum(1)
+            members = left[(med < thr[left]) & (follows >= 2)]
+            if len(members) < cfg.min_group_tracks:
+                break
+        if len(members) < cfg.min_group_tracks:
+            left = np.setdiff1d(left, best_inl)
+            continue
+        groups.append(Group(members, _per_frame_transforms(tr, members, thr, rng)))
+        left = np.setdiff1d(left, members)
+    return groups
+
+
+def _sample_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    h, w = depth.shape
+    x = np.floor(uv[:, 0]).astype(int)
+    y = np.floor(uv[:, 1]).astype(int)
+    ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    out = np.full(len(uv), np.nan, np.float32)
+    out[ok] = depth[y[ok], x[ok]]
+    out[out == 0] = np.nan
+    return out
+
+
+def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, motions: list[np.ndarray],
+                      region: np.ndarray, cfg: SegConfig) -> np.ndarray:
+    """Label map [H, W] of frame t: 0 static, k = part k (motions[k-1] is [N, 4, 4] transforms
+    from frame 0). Only pixels in ``region`` [H, W] bool are tested; the rest are static."""
+    from video2sim.geometry import backproject, project
+
+    n = len(depths)
+    d = depths[t]
+    sel = region & (d > 0)
+    labels = np.zeros(d.shape, np.int32)
+    if not sel.any() or not motions:
+        return labels
+    X = backproject(d, K, c2w[t])[sel]  # [P, 3]
+    frames = np.unique(np.linspace(0, n - 1, min(cfg.hyp_frames + 1, n)).round().astype(int))
+    frames = frames[frames != t]
+    hyps = [np.broadcast_to(np.eye(4), (n, 4, 4))] + list(motions)
+    score = np.zeros((len(hyps), len(X)))
+    static_through = np.zeros(len(X))
+    for h, M in enumerate(hyps):
+        Minv = np.linalg.inv(M[t])
+        for s in frames:
+            Y = apply(M[s] @ Minv, X)
+            uv, z = project(Y, K, c2w[s])
+            ds = _sample_depth(depths[s], uv)
+            tol = cfg.depth_abs + cfg.depth_rel * z
+            seen = np.isfinite(ds) & (z > 0)
+            agree = seen & (np.abs(ds - z) < tol)
+            through = seen & (ds > z + tol)  # free space where the point should be
+            score[h] += agree - 2.0 * through
+            if h == 0:
+                static_through += through
+    order = np.sort(score, axis=0)
+    best = np.argmax(score, axis=0)
+    margin = order[-1] - order[-2]
+    lab = np.zeros(len(X), np.int32)
+    # a part needs a clear margin and positive evidence against the static hypothesis
+    conf = (margin >= 2.0) & ((best == 0) | (static_through >= 1))
+    lab[conf] = best[conf]
+    labels[sel] = lab
+    # ambiguous pixels (both hypotheses agree, e.g. next to a hinge): majority of confident neighbours
+    confident = np.zeros(d.shape, bool)
+    confident[sel] = conf
+    amb = sel & ~confident
+    for _ in range(2):
+        counts = np.stack([cv2.boxFilter(((labels == k) & confident).astype(np.float32), -1, (9, 9), normalize=False)
+                           for k in range(len(hyps))])
+        fill = amb & (counts.sum(0) > 0)
+        labels[fill] = np.argmax(counts, axis=0)[fill]
+        confident = confident | fill
+        amb = amb & ~fill
+    return labels
+
+
+def clean_labels(labels: np.ndarray, n_parts: int, min_pixels: int) -> np.ndarray:
+    """Keep, per part, connected components of a reasonable size; remove speckle."""
+    out = np.zeros_like(labels)
+    for k in range(1, n_parts + 1):
+        m = (labels == k).astype(np.uint8)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        n, cc, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        if n <= 1:
+            continue
+        biggest = stats[1:, cv2.CC_STAT_AREA].max()
+        for c in range(1, n):
+            a = stats[c, cv2.CC_STAT_AREA]
+            if a >= max(min_pixels // 4, 0.15 * biggest):
+                out[cc == c] = k
+    return out
+
+
+def extend_group(tr: Tracks, g: Group, z_seed: np.ndarray, cfg: SegConfig, seed: int = 0, min_tracks: int = 12) -> Group:
+    """Follow a group past the frames where its frame-0 tracks die: at the latest keyframe
+    ``a`` with a known transform, take tracks seeded at ``a`` that move rigidly with the group
+    over the frames where its motion is known (and are not static), and chain
+    T_t = T_{a->t} T_a from them; repeat from the next keyframe."""
+    rng = np.random.default_rng(seed)
+    n = tr.xyz.shape[1]
+    thr = _thresh(z_seed, cfg.fit_abs, cfg.fit_rel)
+    seeds = sorted(set(tr.seed_frame.tolist()) - {0})
+    T = dict(g.T)
+    while True:
+        last = max(T)
+        if last >= n - 1:
+            break
+        cands = [a for a in seeds if a in T and a < last]
+        cands = [a for a in cands if a <= last - 2] or cands
+        if not cands:
+            break
+        a = max(cands)
+        idx = np.flatnonzero(tr.seed_frame == a)
+        Xa = tr.xyz[idx, a]
+        Ta_inv = np.linalg.inv(T[a])
+        # membership over the overlap frames (a, last]
+        res, stat, cnt = np.zeros(len(idx)), np.zeros(len(idx)), np.zeros(len(idx))
+        for s in range(a + 1, last + 1):
+            if s not in T:
+                continue
+            ok = np.isfinite(tr.xyz[idx, s, 0])
+            pred = apply(T[s] @ Ta_inv, Xa[ok])
+            res[ok] += np.linalg.norm(pred - tr.xyz[idx[ok], s], axis=1) < thr[idx[ok]]
+            stat[ok] += np.linalg.norm(Xa[ok] - tr.xyz[idx[ok], s], axis=1) < thr[idx[ok]]
+            cnt[ok] += 1
+        member = (cnt >= 1) & (res >= np.maximum(1, 0.8 * cnt)) & (stat < res)
+        mem = idx[member]
+        if len(mem) < min_tracks:
+            break
+        added = False
+        for t in range(last + 1, n):
+            ok = np.isfinite(tr.xyz[mem, t, 0])
+            if ok.sum() < 6:
+                break
+            Tat, inl = ransac_rigid(Xa[member][ok], tr.xyz[mem[ok], t], thr[mem[ok]], iters=50, rng=rng)
+            if inl.sum() < max(6, 0.3 * ok.sum()):
+                break
+            Tat = kabsch(Xa[member][ok][inl], tr.xyz[mem[ok], t][inl])
+            T[t] = Tat @ T[a]
+            added = True
+        if not added:
+            break
+    return Group(g.tracks, T)

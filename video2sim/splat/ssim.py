@@ -51,9 +51,44 @@ def blur(x: torch.Tensor, k: torch.Tensor, num_threads: int | None = None) -> to
     return _blur_torch(x, k)
 
 
+class _SSIMCPU(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, a, b, k, c1, c2, nthreads):
+        from ._cpp import load_extension
+
+        a, b = a.contiguous(), b.contiguous()
+        mean, d = load_extension().ssim_forward(a, b, k, c1, c2, nthreads)
+        ctx.save_for_backward(a, b, d, k)
+        ctx.nthreads = nthreads
+        return mean
+
+    @staticmethod
+    def backward(ctx, g):
+        from ._cpp import load_extension
+
+        a, b, d, k = ctx.saved_tensors
+        ga = load_extension().ssim_backward(a, b, d, k, float(g), ctx.nthreads)
+        return ga, None, None, None, None, None
+
+
 def ssim(a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: float = 1.5,
          c1: float = 0.01**2, c2: float = 0.03**2, num_threads: int | None = None) -> torch.Tensor:
-    """Mean SSIM of images a, b [C, H, W] (values in [0, 1])."""
+    """Mean SSIM of images a, b [C, H, W] (values in [0, 1]).
+
+    On CPU with the C++ extension the whole SSIM is one fused op whose gradient flows to
+    ``a`` only (``b`` is the target; a ``b`` that requires grad takes the torch path)."""
+    k = gaussian_window(window, sigma, a.dtype)
+    if a.device.type == "cpu" and not b.requires_grad:
+        from ._cpp import default_threads, load_extension
+
+        if load_extension() is not None:
+            return _SSIMCPU.apply(a, b.to(a.dtype), k, c1, c2, num_threads or default_threads())
+    return ssim_torch(a, b, window, sigma, c1, c2, num_threads)
+
+
+def ssim_torch(a, b, window: int = 11, sigma: float = 1.5, c1: float = 0.01**2, c2: float = 0.03**2,
+               num_threads: int | None = None) -> torch.Tensor:
+    """Reference SSIM from torch ops (the blur may still use the C++ kernel)."""
     k = gaussian_window(window, sigma, a.dtype)
     c = a.shape[0]
     stats = blur(torch.cat([a, b, a * a, b * b, a * b], dim=0), k, num_threads)

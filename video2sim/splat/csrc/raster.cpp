@@ -395,16 +395,19 @@ void bin_tiles(int64_t N, const S *proj, const std::vector<Support> &sup, int W,
     offsets.assign(nt + 1, 0);
     for (int64_t k = 0; k < M; ++k) offsets[pair_tile[k] + 1]++;
     for (int t = 0; t < nt; ++t) offsets[t + 1] += offsets[t];
+    // one global sort by (centre depth, index) -- the reference's stable argsort -- then a
+    // stable counting sort by tile leaves every tile's list front to back
+    std::vector<std::pair<S, int32_t>> order;
+    order.reserve(N);
+    for (int64_t i = 0; i < N; ++i)
+        if (cnt[i + 1] > cnt[i]) order.emplace_back(proj[PSTRIDE * i + 21], (int32_t)i);
+    std::sort(order.begin(), order.end());
     ids.assign(M, 0);
     std::vector<int32_t> fill(offsets.begin(), offsets.end() - 1);
-    for (int64_t i = 0; i < N; ++i)
-        for (int64_t k = cnt[i]; k < cnt[i + 1]; ++k) ids[fill[pair_tile[k]]++] = (int32_t)i;
-    // ids within a tile are in increasing splat index: a stable sort by depth breaks
-    // ties by index, like the reference's stable argsort
-    parallel_items(nthreads, nt, [&](int, int64_t t) {
-        std::stable_sort(ids.begin() + offsets[t], ids.begin() + offsets[t + 1],
-                         [&](int32_t a, int32_t b) { return proj[PSTRIDE * a + 21] < proj[PSTRIDE * b + 21]; });
-    });
+    for (const auto &o : order) {
+        const int32_t i = o.second;
+        for (int64_t k = cnt[i]; k < cnt[i + 1]; ++k) ids[fill[pair_tile[k]]++] = i;
+    }
 }
 
 // ---------------------------------------------------------------- forward raster
@@ -821,7 +824,63 @@ torch::Tensor blur_separable(torch::Tensor x, torch::Tensor k, int64_t nthreads)
     return out;
 }
 
+// Mean SSIM of a, b [C, H, W] with the separable window k, and the per-pixel
+// sensitivities of the mean w.r.t. the window statistics of a (mu_a, E[a^2], E[ab]),
+// from which ssim_backward builds d mean / d a with three more blurs.
+std::vector<torch::Tensor> ssim_forward(torch::Tensor a, torch::Tensor b, torch::Tensor k, double c1, double c2,
+                                        int64_t nthreads) {
+    TORCH_CHECK(a.sizes() == b.sizes() && a.dim() == 3 && a.is_contiguous() && b.is_contiguous(), "a, b: [C, H, W]");
+    const int64_t n = a.numel();
+    torch::Tensor st = torch::empty({5 * a.size(0), a.size(1), a.size(2)}, a.options());
+    torch::Tensor d = torch::empty({3, a.size(0), a.size(1), a.size(2)}, a.options());
+    torch::Tensor mean = torch::zeros({}, a.options());
+    AT_DISPATCH_FLOATING_TYPES(a.scalar_type(), "ssim_forward", [&] {
+        const scalar_t *__restrict__ pa = a.data_ptr<scalar_t>(), *__restrict__ pb = b.data_ptr<scalar_t>();
+        scalar_t *ps = st.data_ptr<scalar_t>();
+        for (int64_t i = 0; i < n; ++i) {
+            ps[i] = pa[i], ps[n + i] = pb[i], ps[2 * n + i] = pa[i] * pa[i];
+            ps[3 * n + i] = pb[i] * pb[i], ps[4 * n + i] = pa[i] * pb[i];
+        }
+        torch::Tensor bl = blur_separable(st, k, nthreads);
+        const scalar_t *__restrict__ q = bl.data_ptr<scalar_t>();
+        scalar_t *__restrict__ dmu = d.data_ptr<scalar_t>(), *__restrict__ daa = dmu + n, *__restrict__ dab = dmu + 2 * n;
+        const scalar_t C1 = c1, C2 = c2, inv_n = scalar_t(1) / n;
+        double total = 0;
+        for (int64_t i = 0; i < n; ++i) {
+            const scalar_t ma = q[i], mb = q[n + i];
+            const scalar_t saa = q[2 * n + i] - ma * ma, sbb = q[3 * n + i] - mb * mb, sab = q[4 * n + i] - ma * mb;
+            const scalar_t A1 = 2 * ma * mb + C1, A2 = 2 * sab + C2, B1 = ma * ma + mb * mb + C1, B2 = saa + sbb + C2;
+            const scalar_t inv = scalar_t(1) / (B1 * B2), S = A1 * A2 * inv;
+            total += S;
+            const scalar_t dS_dsab = 2 * A1 * inv, dS_dsaa = -S / B2;
+            // mu_a enters A1, B1 directly and sigma_aa, sigma_ab through -mu_a^2, -mu_a mu_b
+            const scalar_t dS_dma = 2 * mb * A2 * inv - 2 * ma * S / B1 - mb * dS_dsab - 2 * ma * dS_dsaa;
+            dmu[i] = dS_dma * inv_n, daa[i] = dS_dsaa * inv_n, dab[i] = dS_dsab * inv_n;
+        }
+        mean.fill_(total / n);
+    });
+    return {mean, d};
+}
+
+// d mean_ssim / d a = B(d_mu) + 2 a B(d_aa) + b B(d_ab), times the incoming gradient
+torch::Tensor ssim_backward(torch::Tensor a, torch::Tensor b, torch::Tensor d, torch::Tensor k, double grad,
+                            int64_t nthreads) {
+    const int64_t n = a.numel();
+    torch::Tensor bd = blur_separable(d.view({3 * a.size(0), a.size(1), a.size(2)}), k, nthreads);
+    torch::Tensor ga = torch::empty_like(a);
+    AT_DISPATCH_FLOATING_TYPES(a.scalar_type(), "ssim_backward", [&] {
+        const scalar_t *__restrict__ pa = a.data_ptr<scalar_t>(), *__restrict__ pb = b.data_ptr<scalar_t>();
+        const scalar_t *__restrict__ q = bd.data_ptr<scalar_t>();
+        scalar_t *__restrict__ g = ga.data_ptr<scalar_t>();
+        const scalar_t s = grad;
+        for (int64_t i = 0; i < n; ++i) g[i] = s * (q[i] + 2 * pa[i] * q[n + i] + pb[i] * q[2 * n + i]);
+    });
+    return ga;
+}
+
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+    m.def("ssim_forward", &ssim_forward, "mean SSIM and its window sensitivities");
+    m.def("ssim_backward", &ssim_backward, "gradient of the mean SSIM w.r.t. the first image");
     m.def("blur_separable", &blur_separable, "separable same-size convolution (zero padding)");
     m.def("forward", &forward, "2DGS CPU rasteriser forward");
     m.def("backward", &backward, "2DGS CPU rasteriser backward");

@@ -4,9 +4,11 @@
     python benchmarks/raster.py --quick    # reference only at 256x192 / 20k
 
 Prints, in one run: the machine limit (one-thread float32 matmul GFLOP/s), forward +
-backward time and peak extra memory (RSS high-water mark) per size x splat count for
-both backends with the speed-up, and the time of one full 2-view optimisation
-iteration (render both views + L1 / D-SSIM + normal loss + backward + Adam step).
+backward wall time (median) and peak extra memory (RSS high-water mark above the
+start, after malloc_trim) per size x splat count for both backends with the speed-up,
+the CPU time of a one-thread C++ run (robust to other load on the box), and the time
+of one full 2-view optimisation iteration (render both views + L1 / D-SSIM + normal
+loss + backward + Adam step).
 The scene is video2sim.splat.testing.surface_scene (a room corner with a cabinet,
 surfels sampled on the surfaces like a depth-map initialisation).
 """
@@ -50,6 +52,16 @@ def matmul_gflops(n: int = 1024, reps: int = 5) -> float:
     return 2 * n**3 / best / 1e9
 
 
+def _malloc_trim():
+    """Hand freed heap memory back to the OS so that RSS measures the next run."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 class PeakRSS:
     """Peak resident memory above the starting level, sampled every 2 ms."""
 
@@ -63,6 +75,7 @@ class PeakRSS:
 
     def __enter__(self):
         gc.collect()
+        _malloc_trim()
         self.base = self.rss()
         self.peak = self.base
         self.stop = False
@@ -100,6 +113,7 @@ def fwd_bwd(backend, params, viewmat, K, w, h, threads):
 
 
 def time_backend(backend, n, w, h, threads, reps):
+    """-> (median wall s, peak extra MiB, min CPU s of a one-thread run)."""
     params, viewmat, K = make_params(n, w, h)
     fwd_bwd(backend, params, viewmat, K, w, h, threads)  # warm-up
     times = []
@@ -108,7 +122,12 @@ def time_backend(backend, n, w, h, threads, reps):
             t0 = time.perf_counter()
             fwd_bwd(backend, params, viewmat, K, w, h, threads)
             times.append(time.perf_counter() - t0)
-    return statistics.median(times), mem.extra_mib
+    cpu = []
+    for _ in range(reps if backend == "cpp" else 0):
+        t0 = time.process_time()
+        fwd_bwd(backend, params, viewmat, K, w, h, 1)
+        cpu.append(time.process_time() - t0)
+    return statistics.median(times), mem.extra_mib, min(cpu) if cpu else float("nan")
 
 
 # ------------------------------------------------------------ one optimisation iteration
@@ -157,16 +176,18 @@ def iteration(params, views, K, opt, w, h, threads):
 
 
 def time_iteration(n, w, h, threads, reps=10):
+    """-> (median wall s, best wall s, min CPU s, peak extra MiB)."""
     params, views, K, opt = iteration_setup(n, w, h)
     for _ in range(2):
         iteration(params, views, K, opt, w, h, threads)
-    times = []
+    times, cpu = [], []
     with PeakRSS() as mem:
         for _ in range(reps):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             iteration(params, views, K, opt, w, h, threads)
             times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times), mem.extra_mib
+            cpu.append(time.process_time() - c0)
+    return statistics.median(times), min(times), min(cpu), mem.extra_mib
 
 
 def main():
@@ -179,23 +200,29 @@ def main():
         sys.exit("the C++ kernel is not available (no compiler?)")
     torch.set_num_threads(1)  # the reference and the losses on one thread, as measured
     print(f"machine limit: {matmul_gflops():.1f} GFLOP/s (one-thread float32 matmul 1024^3)")
-    print(f"C++ kernel threads: {args.threads}   scene: surface_scene   torch {torch.__version__}")
-    hdr = f"{'size':>9} {'splats':>7} | {'C++ s':>8} {'C++ MiB':>8} | {'ref s':>8} {'ref MiB':>8} | {'speed-up':>8}"
+    print(f"C++ kernel threads: {args.threads}   scene: surface_scene   torch {torch.__version__}   "
+          f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    hdr = (f"{'size':>9} {'splats':>7} | {'C++ s':>8} {'C++ MiB':>8} {'1thr CPU':>8} | {'ref s':>8} {'ref MiB':>8} "
+           f"| {'speed-up':>8}")
     print(hdr)
     print("-" * len(hdr))
     for w, h in SIZES:
         for n in COUNTS:
-            t_c, m_c = time_backend("cpp", n, w, h, args.threads, args.reps)
+            t_c, m_c, cpu_c = time_backend("cpp", n, w, h, args.threads, args.reps)
+            row = f"{w}x{h:<5} {n:>7} | {t_c:8.4f} {m_c:8.1f} {cpu_c:8.4f} | "
             if args.quick and (w, h, n) != (256, 192, 20000):
-                print(f"{w}x{h:<5} {n:>7} | {t_c:8.4f} {m_c:8.1f} | {'-':>8} {'-':>8} | {'-':>8}", flush=True)
+                print(row + f"{'-':>8} {'-':>8} | {'-':>8}", flush=True)
                 continue
-            t_r, m_r = time_backend("torch", n, w, h, None, 1)
-            print(f"{w}x{h:<5} {n:>7} | {t_c:8.4f} {m_c:8.1f} | {t_r:8.3f} {m_r:8.1f} | {t_r / t_c:7.1f}x", flush=True)
-    t_med, t_min, mem = time_iteration(20000, 256, 192, args.threads)
+            t_r, m_r, _ = time_backend("torch", n, w, h, None, 1)
+            print(row + f"{t_r:8.3f} {m_r:8.1f} | {t_r / t_c:7.1f}x", flush=True)
+    t_med, t_min, _, mem = time_iteration(20000, 256, 192, args.threads)
+    t1_med, t1_min, c1, _ = time_iteration(20000, 256, 192, 1)
     print(
         f"2-view iteration 256x192 / 20k splats (render x2 + L1/D-SSIM + normal loss + backward + Adam): "
-        f"median {t_med:.4f} s, best {t_min:.4f} s, peak extra memory {mem:.1f} MiB"
+        f"median {t_med:.4f} s, best {t_min:.4f} s with {args.threads} kernel threads "
+        f"(one thread: median {t1_med:.4f} s, best {t1_min:.4f} s, CPU {c1:.4f} s), peak extra memory {mem:.1f} MiB"
     )
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

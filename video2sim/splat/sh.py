@@ -27,41 +27,40 @@ def num_sh_coeffs(degree: int) -> int:
     return (degree + 1) ** 2
 
 
+def sh_basis(degree: int, dirs: torch.Tensor) -> torch.Tensor:
+    """Real SH basis [N, (degree+1)^2] of directions dirs [N, 3] (any length)."""
+    d = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    x, y, z = d.unbind(-1)
+    cols = [torch.full_like(x, C0)]
+    if degree >= 1:
+        cols += [-C1 * y, C1 * z, -C1 * x]
+    if degree >= 2:
+        xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+        cols += [C2[0] * xy, C2[1] * yz, C2[2] * (2.0 * zz - xx - yy), C2[3] * xz, C2[4] * (xx - yy)]
+    if degree >= 3:
+        cols += [
+            C3[0] * y * (3.0 * xx - yy),
+            C3[1] * xy * z,
+            C3[2] * y * (4.0 * zz - xx - yy),
+            C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy),
+            C3[4] * x * (4.0 * zz - xx - yy),
+            C3[5] * z * (xx - yy),
+            C3[6] * x * (xx - 3.0 * yy),
+        ]
+    return torch.stack(cols, dim=-1)
+
+
 def eval_sh(degree: int, coeffs: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
     """coeffs [N, K, 3] (K >= (degree+1)^2), dirs [N, 3] (any length) -> raw SH value [N, 3]."""
     if not 0 <= degree <= 3:
         raise ValueError(f"SH degree must be in 0..3, got {degree}")
-    if coeffs.shape[-2] < num_sh_coeffs(degree):
-        raise ValueError(f"SH degree {degree} needs {num_sh_coeffs(degree)} coefficients, got {coeffs.shape[-2]}")
-    out = C0 * coeffs[:, 0]
+    k = num_sh_coeffs(degree)
+    if coeffs.shape[-2] < k:
+        raise ValueError(f"SH degree {degree} needs {k} coefficients, got {coeffs.shape[-2]}")
     if degree == 0:
-        return out
-    d = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    x, y, z = d[:, 0:1], d[:, 1:2], d[:, 2:3]
-    out = out - C1 * y * coeffs[:, 1] + C1 * z * coeffs[:, 2] - C1 * x * coeffs[:, 3]
-    if degree == 1:
-        return out
-    xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
-    out = (
-        out
-        + C2[0] * xy * coeffs[:, 4]
-        + C2[1] * yz * coeffs[:, 5]
-        + C2[2] * (2.0 * zz - xx - yy) * coeffs[:, 6]
-        + C2[3] * xz * coeffs[:, 7]
-        + C2[4] * (xx - yy) * coeffs[:, 8]
-    )
-    if degree == 2:
-        return out
-    return (
-        out
-        + C3[0] * y * (3.0 * xx - yy) * coeffs[:, 9]
-        + C3[1] * xy * z * coeffs[:, 10]
-        + C3[2] * y * (4.0 * zz - xx - yy) * coeffs[:, 11]
-        + C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * coeffs[:, 12]
-        + C3[4] * x * (4.0 * zz - xx - yy) * coeffs[:, 13]
-        + C3[5] * z * (xx - yy) * coeffs[:, 14]
-        + C3[6] * x * (xx - 3.0 * yy) * coeffs[:, 15]
-    )
+        return C0 * coeffs[:, 0]
+    basis = sh_basis(degree, dirs)  # [N, k]
+    return torch.bmm(basis[:, None, :], coeffs[:, :k]).squeeze(1)  # [N, 3]
 
 
 def sh_to_rgb(degree: int, coeffs: torch.Tensor, means: torch.Tensor, viewmat: torch.Tensor) -> torch.Tensor:

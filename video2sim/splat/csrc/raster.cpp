@@ -469,7 +469,7 @@ void raster_fwd(const S *proj, const std::vector<int32_t> &offsets, const std::v
                 medi[r] = ismed ? splat<V>(pos) : medi[r];
                 last[r] = inc ? splat<V>(pos) : last[r];
                 T[r] = inc ? Tn : T[r];
-                if (((k - beg) & 7) == 7 && hsum<S>(done[r]) == S(TILE)) {
+                if (any_lane(stop) && !any_lane(done[r] == S(0))) { // every pixel of the row is done
                     row_alive[r] = false;
                     --alive_rows;
                 }

@@ -1,0 +1,60 @@
+"""Thresholds and settings of ``video2sim check`` (every pass/fail figure comes from here
+and is written into ``sim_check.json`` next to the measured value)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class ReplayConfig:
+    iou_mean_min: float = 0.90  # per moving link, mean over the frames where it is visible
+    iou_frame_min: float = 0.60  # per moving link, worst single frame
+    depth_median_max_m: float = 0.02  # median |render - capture| depth on the link's pixels
+    min_pixels: int = 20  # frames where mask and render both have fewer pixels are skipped
+    # a rendered link pixel is "occluded by something outside the asset" (room, furniture,
+    # an unmeshed part of the base) where the capture saw a surface this much nearer
+    occlusion_tol_m: float = 0.03
+    occlusion_tol_rel: float = 0.03
+    renderer: str = "auto"  # auto | gl | raycast
+    video: bool = True
+    video_fps: int = 10
+
+
+@dataclass
+class PhysicsConfig:
+    seconds: float = 1.0  # stepping under random actuator noise
+    noise: float = 0.05  # ctrl random-walk step, fraction of the ctrl range
+    seed: int = 0
+    sweep_seconds: float = 1.5  # per target of an actuator sweep (gravity off)
+    reach_tol: float = 0.05  # |q - target| at the end of a sweep, fraction of the range
+    overdrive: float = 0.25  # beyond-limit target, fraction of the range
+    limit_tol: float = 0.03  # allowed soft-limit penetration, fraction of the range
+    dof_pos_tol_m: float = 1e-3  # child-body motion vs the ideal joint motion
+    dof_rot_tol_deg: float = 0.1
+    pitch_rel_tol: float = 0.01  # measured slide/hinge ratio vs pitch
+    pitch_abs_tol_m: float = 2e-4  # max |slide - pitch * hinge| after settling
+
+
+@dataclass
+class CrossSimConfig:
+    samples: int = 6  # random configurations (plus zero, all-lower, all-upper)
+    seed: int = 0
+    pos_tol_m: float = 1e-3
+    rot_tol_deg: float = 0.1
+    gear_rel_tol: float = 0.01  # PyBullet gear constraint: measured ratio vs pitch
+    simulators: tuple = ("pybullet", "yourdfpy", "usd")
+
+
+@dataclass
+class CheckConfig:
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    cross_sim: CrossSimConfig = field(default_factory=CrossSimConfig)
+    run_physics: bool = True
+    run_cross_sim: bool = True
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["cross_sim"]["simulators"] = list(self.cross_sim.simulators)
+        return d

@@ -111,3 +111,63 @@ def test_moving_links_include_interior_and_frame0_pose(cabinet_meshes):
     n = m.face_normals[:, thin]
     area_pos, area_neg = m.area_faces[n > 0.8].sum(), m.area_faces[n < -0.8].sum()
     assert min(area_pos, area_neg) > 0.3 * max(area_pos, area_neg)
+
+
+def _synth_meshes(tmp_path_factory, category: str, frames: int = 40, size=(256, 192)):
+    from video2sim.articulation import load_ground_truth_parts
+    from video2sim.capture import load_transforms
+    from video2sim.synth import SynthOptions, synthesize
+
+    root = synthesize(SynthOptions(category, seed=0, frames=frames, width=size[0], height=size[1], depth="sensor"),
+                      tmp_path_factory.mktemp(category) / "cap", progress=False)
+    cap = load_transforms(root)
+    parts, gt = load_ground_truth_parts(root)
+    meshes = mesh_links(cap, parts, cap.gt_mask, MeshingConfig())
+    return cap, parts, gt, meshes
+
+
+def test_observed_points_respect_occlusion(cabinet_meshes):
+    """Completeness only counts true surface that a frame's depth shows: with the 1 cm
+    depth-agreement test far fewer of the base's true points count as observed than with
+    the test off (1 m: inside faces behind the closed door and drawer then pass), and
+    ground_truth_link_errors reports exactly the strict set."""
+    from video2sim.meshing import ground_truth_link_errors
+
+    cap, parts, gt, meshes = cabinet_meshes
+    errs = ground_truth_link_errors(cap, parts, gt, meshes, n=5000)
+    base = trimesh.load(SAMPLE / gt["static_mesh"], force="mesh")
+    loose = observed_points(base, cap, cap.gt_mask, 0, lambda t: np.eye(4), n=5000, tol=1.0)
+    strict = observed_points(base, cap, cap.gt_mask, 0, lambda t: np.eye(4), n=5000, tol=0.01)
+    assert 0 < len(strict) < 0.8 * len(loose)
+    assert errs[0]["observed"] == len(strict)
+
+
+def test_ground_truth_meshing_chamfer_faucet(tmp_path_factory):
+    """Freshly synthesised faucet (sensor depth, 40 frames, 256x192): the small lever and
+    the counter it sits on are each within 1 cm Chamfer of the true geometry (accuracy
+    within 5 mm): the counter is wider than the lever's swept box but finite, so it is kept
+    and not mistaken for the room."""
+    from video2sim.meshing import ground_truth_link_errors
+
+    cap, parts, gt, meshes = _synth_meshes(tmp_path_factory, "faucet")
+    errs = ground_truth_link_errors(cap, parts, gt, meshes)
+    assert set(errs) == {0} | {p.id for p in parts}
+    for k, r in errs.items():
+        assert r["observed"] > 100, (k, r)
+        assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (k, r)
+
+
+def test_ground_truth_meshing_liftchair_base_not_empty(tmp_path_factory):
+    """Lift chair (seat turns and rises on the column): the seat is within 1 cm Chamfer and
+    the static base (star base + column, whose contact with the seat hides inside the
+    seat's tube) is found through the seat's axis: non-empty, accurate to 5 mm, and
+    covering the observed base to within 3 cm on average (one star leg whose join to the hub
+    the TSDF splits off is still missed)."""
+    from video2sim.meshing import ground_truth_link_errors
+
+    cap, parts, gt, meshes = _synth_meshes(tmp_path_factory, "liftchair")
+    errs = ground_truth_link_errors(cap, parts, gt, meshes)
+    seat = parts[0].id
+    assert errs[seat]["chamfer"] <= 0.01 and errs[seat]["accuracy"] <= 0.005, errs[seat]
+    assert len(meshes[0].faces) > 1000
+    assert errs[0]["accuracy"] <= 0.005 and errs[0]["completeness"] <= 0.03, errs[0]

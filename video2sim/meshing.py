@@ -18,7 +18,7 @@ meshes in open3d 0.20), extract, keep the relevant connected components, simplif
 face budget (fast-simplification) and keep vertex colour. The static base is cropped to
 a box around the moving parts' swept volume (``crop_margin``), environment planes
 (floor, walls: planes overhanging the swept box on both sides) are removed, and only components attached
-to the moving parts are kept. ``with_scene`` also fuses the whole static scene coarsely.
+to the moving parts (near them, or near a rotating part's axis) are kept. ``with_scene`` also fuses the whole static scene coarsely.
 """
 
 from __future__ import annotations
@@ -47,10 +47,14 @@ class MeshingConfig:
     edge_threshold: float = 0.04  # relative depth jump that marks a flying pixel
     weight_threshold: float = 1.5  # min fused observations for a surface voxel
     face_budget: int = 20_000  # per link after simplification
-    min_component_fraction: float = 0.05  # keep components >= this share of the largest's area
+    min_component_fraction: float = 0.05  # keep components >= this share of the largest's area ...
+    solid_component_area: float = 5e-5  # m^2: ... or at least this large (a drawer's inside seen through a gap)
+    speck_area: float = 2e-5  # m^2: components smaller than this are never kept
     crop_margin: float = 0.6  # m around the moving parts' swept box, for the base
-    attach_distance: float = 0.06  # m: base components this close to a moving part are kept
-    env_overhang: float = 0.1  # m: a plane sticking out this far both sides of the swept box is environment
+    attach_distance: float = 0.06  # m: base components this close to a moving part are kept ...
+    axis_reach: float = 0.15  # m: ... or this close to a rotating part's axis within reach of its ends
+    env_overhang: float = 0.1  # m: a plane sticking out this far both sides of the swept box ...
+    env_touch: float = 0.05  # m: ... and reaching this close to the crop box's boundary is environment
     min_plane_fraction: float = 0.03  # planes with fewer inliers (share of vertices) are ignored
     max_env_planes: int = 6
     plane_distance_voxels: float = 1.0  # RANSAC inlier distance
@@ -111,21 +115,23 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
 
 
 def keep_components(mesh: trimesh.Trimesh, min_fraction: float,
-                    keep: Callable[[trimesh.Trimesh], bool] | None = None) -> trimesh.Trimesh:
-    """Connected components for which ``keep(component)`` holds (all when None), then of
-    those the ones with area >= ``min_fraction`` x the largest's."""
+                    keep: Callable[[trimesh.Trimesh], bool] | None = None, solid_area: float = np.inf,
+                    speck_area: float = 0.0) -> trimesh.Trimesh:
+    """Connected components of area >= ``speck_area`` for which ``keep(component)`` holds
+    (all when None), then of those the ones with area >= ``min_fraction`` x the largest's
+    or >= ``solid_area`` (m^2): a surface seen only in pieces (a drawer's inside through
+    its opening, a chair's column under the seat) is kept, specks and slivers of
+    mislabelled pixels are not."""
     if len(mesh.faces) == 0:
         return mesh
     labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
     areas = np.bincount(labels, weights=mesh.area_faces)
-    comps = np.arange(len(areas))
+    comps = np.flatnonzero(areas >= speck_area)
     if keep is not None:
-        # tiny specks are never worth the test
-        comps = comps[areas >= 1e-3 * areas.max()]
         comps = np.array([c for c in comps if keep(_submesh(mesh, labels == c))], dtype=int)
     if len(comps) == 0:
         return trimesh.Trimesh()
-    comps = comps[areas[comps] >= min_fraction * areas[comps].max()]
+    comps = comps[areas[comps] >= min(min_fraction * areas[comps].max(), solid_area)]
     return _submesh(mesh, np.isin(labels, comps))
 
 
@@ -165,7 +171,7 @@ def mesh_from_views(views: Iterable[LinkView], cfg: MeshingConfig | None = None,
     cfg = cfg or MeshingConfig()
     vs = voxel_size or cfg.voxel_size
     m = fuse(views, vs, cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold, cfg.block_count)
-    m = keep_components(m, cfg.min_component_fraction, keep)
+    m = keep_components(m, cfg.min_component_fraction, keep, cfg.solid_component_area, cfg.speck_area)
     return simplify(m, face_budget or cfg.face_budget)
 
 
@@ -177,13 +183,16 @@ def frame_indices(n: int, max_views: int) -> np.ndarray:
 
 
 def clean_depth(depth: np.ndarray, edge_threshold: float) -> np.ndarray:
-    """Zero flying pixels: those whose depth differs from a 4-neighbour by more than
-    ``edge_threshold`` x depth."""
+    """Zero flying pixels: those whose depth differs from a valid 4-neighbour by more than
+    ``edge_threshold`` x depth. Invalid (0) neighbours do not count: a sensor that drops
+    its edge pixels leaves genuine surface beside the hole (a drawer's inside seen through
+    a one-pixel gap), which must not be eroded away."""
     d = depth.astype(np.float32).copy()
     pad = np.pad(d, 1, mode="edge")
     jump = np.zeros_like(d)
     for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
-        jump = np.maximum(jump, np.abs(pad[dy:dy + d.shape[0], dx:dx + d.shape[1]] - d))
+        nb = pad[dy:dy + d.shape[0], dx:dx + d.shape[1]]
+        jump = np.maximum(jump, np.where(nb > 0, np.abs(nb - d), 0))
     d[jump > edge_threshold * np.maximum(d, 1e-6)] = 0
     return d
 
@@ -254,10 +263,24 @@ def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, 
     return inl
 
 
-def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingConfig) -> trimesh.Trimesh:
+def _is_env(P: np.ndarray, swept_lo, swept_hi, crop, cfg: MeshingConfig) -> bool:
+    over = np.minimum(swept_lo - P.min(0), P.max(0) - swept_hi)
+    if np.max(over) < cfg.env_overhang:
+        return False
+    if crop is None:
+        return True
+    gap = np.minimum(P.min(0) - crop[0], crop[1] - P.max(0))
+    return bool(np.min(gap) <= cfg.env_touch)
+
+
+def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingConfig,
+                       crop: tuple[np.ndarray, np.ndarray] | None = None) -> trimesh.Trimesh:
     """Drop faces on environment planes: large planes (floor, walls) whose inliers stick
-    out of the moving parts' swept box by ``env_overhang`` on both sides of some axis.
-    The object's own faces (a cabinet's sides, top, front) stay inside that box."""
+    out of the moving parts' swept box by ``env_overhang`` on both sides of some axis and,
+    given the ``crop`` box, run on to its boundary (within ``env_touch``) on some side:
+    the room continues past the crop, a desk under a laptop or a counter round a faucet
+    (wider than the moving part, but finite) does not. The object's own faces (a
+    cabinet's sides, top, front) stay inside the swept box."""
     V = np.asarray(mesh.vertices)
     if len(V) < 100:
         return mesh
@@ -273,8 +296,7 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
         if inl.sum() < cfg.min_plane_fraction * len(V):
             break
         P = V[inl]
-        over = np.minimum(swept_lo - P.min(0), P.max(0) - swept_hi)
-        if np.max(over) >= cfg.env_overhang:
+        if _is_env(P, swept_lo, swept_hi, crop, cfg):
             env |= inl
         candidate &= ~inl
     if not env.any():
@@ -288,10 +310,31 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
     for c in np.unique(labels):
         fc = faces[labels == c]
         P = V[np.unique(mesh.faces[fc])]
-        over = np.minimum(swept_lo - P.min(0), P.max(0) - swept_hi)
-        if np.max(over) >= cfg.env_overhang or len(fc) < cfg.min_env_region_faces:
+        if _is_env(P, swept_lo, swept_hi, crop, cfg) or len(fc) < cfg.min_env_region_faces:
             drop[fc] = True
     return _submesh(mesh, ~drop)
+
+
+def _axis_segments(parts, meshes: dict, reach: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per rotating part (R, RT) the stretch of its joint axis that the part spans at
+    frame 0, extended by ``reach`` at both ends: the base holds a rotating part on its
+    axis (a chair's column under the seat, a hinge's carcass edge), even where the
+    contact itself is hidden (the column's top inside the seat's tube)."""
+    segs = []
+    for p in parts:
+        V = meshes[p.id].vertices
+        if p.motion_type not in ("R", "RT") or p.point is None or len(V) == 0:
+            continue
+        u = np.asarray(p.direction, float) / np.linalg.norm(p.direction)
+        s = (V - p.point) @ u
+        segs.append((p.point + (s.min() - reach) * u, p.point + (s.max() + reach) * u))
+    return segs
+
+
+def _segment_distance(P: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    s = np.clip((P - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(P - (a + s[:, None] * ab), axis=1)
 
 
 def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: MeshingConfig | None = None,
@@ -316,16 +359,19 @@ def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: Mesh
         allp = np.vstack(swept)
         lo, hi = allp.min(0) - cfg.crop_margin, allp.max(0) + cfg.crop_margin
         moving = cKDTree(np.vstack([out[p.id].vertices for p in parts if len(out[p.id].vertices)]))
+        axes = _axis_segments(parts, out, cfg.axis_reach)
         vs = cfg.voxel_size
         m = fuse(_crop_views(views[0], lo, hi), vs, cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold,
                  cfg.block_count)
-        m = _remove_env_planes(m, allp.min(0), allp.max(0), cfg)
+        m = _remove_env_planes(m, allp.min(0), allp.max(0), cfg, (lo, hi))
 
         def attached(comp):
             d, _ = moving.query(comp.vertices, distance_upper_bound=cfg.attach_distance)
-            return bool(np.isfinite(d).any())
+            if np.isfinite(d).any():
+                return True
+            return any(bool((_segment_distance(comp.vertices, a, b) < cfg.attach_distance).any()) for a, b in axes)
 
-        m = keep_components(m, cfg.min_component_fraction, attached)
+        m = keep_components(m, cfg.min_component_fraction, attached, cfg.solid_component_area, cfg.speck_area)
         out[0] = simplify(m, cfg.face_budget)
     else:
         out[0] = mesh_from_views(views[0], cfg)
@@ -336,7 +382,7 @@ def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: Mesh
 
 
 def observed_points(mesh: trimesh.Trimesh, capture, labels_fn, label: int, transform_fn, n: int = 20_000,
-                    tol: float = 0.015, frames: np.ndarray | None = None, seed: int = 0,
+                    tol: float = 0.01, frames: np.ndarray | None = None, seed: int = 0,
                     two_sided: bool = False) -> np.ndarray:
     """Points sampled on a (ground-truth) frame-0 mesh that some frame observed: moved by
     ``transform_fn(t)`` they face the camera (unless ``two_sided``) and project inside the
@@ -387,3 +433,28 @@ def chamfer(pred: trimesh.Trimesh, gt_mesh: trimesh.Trimesh, gt_observed: np.nda
     acc = float(mesh_distance(gt_mesh, pp).mean())
     comp = float(mesh_distance(pred, gt_observed).mean())
     return {"accuracy": acc, "completeness": comp, "chamfer": 0.5 * (acc + comp)}
+
+
+def ground_truth_link_errors(capture, parts, gt: dict, meshes: dict, n: int = 10_000,
+                             tol: float = 0.01) -> dict:
+    """Per link of a synthetic capture (``gt`` = its ground_truth.json): Chamfer, accuracy
+    and completeness (m) of ``meshes`` (as :func:`mesh_links` returns them) against the
+    true frame-0 geometry, completeness over the true surface that some frame observed
+    (:func:`observed_points` with the capture's depth and label maps, ``tol``), plus the
+    number of observed points and the observed share of the true surface."""
+    root = capture.root
+    res = {}
+    for k, m in meshes.items():
+        if k == "scene":
+            continue
+        if k == 0:
+            gtm = trimesh.load(root / gt["static_mesh"], force="mesh")
+            T = lambda t: np.eye(4)  # noqa: E731
+        else:
+            gtm = trimesh.load(root / next(q["mesh"] for q in gt["parts"] if q["id"] == k), force="mesh")
+            T = next(p for p in parts if p.id == k).transform
+        obs = observed_points(gtm, capture, capture.gt_mask, k, T, n=n, tol=tol)
+        r = chamfer(m, gtm, obs, n=n)
+        r.update(observed=len(obs), observed_share=len(obs) / n)
+        res[k] = r
+    return res

@@ -20,15 +20,14 @@ from video2sim.flow import make_flow
 from video2sim.geometry import project
 from video2sim.initialise import AxisConfig, PartMotion, init_part
 from video2sim.screw import apply
-from video2sim.segment import (SegConfig, clean_labels, extend_group, free_space_evidence, group_rigid, hypothesis_labels,
+from video2sim.segment import (SegConfig, clean_labels, free_space_evidence, group_rigid, hypothesis_labels,
                                moving_candidates)
-from video2sim.tracks import Tracks, chain, depth_at, seed_grid
+from video2sim.tracks import chain, depth_at, seed_grid
 
 
 @dataclass
 class InitConfig:
     track_stride: int = 2
-    reseed_every: int = 8  # frames between keyframes where new tracks start
     seg: SegConfig = field(default_factory=SegConfig)
     axis: AxisConfig = field(default_factory=AxisConfig)
     flow_model: str | None = None
@@ -42,13 +41,31 @@ class InitResult:
     tracks: dict  # per part id: X0 [M, 3], Xt [M, N, 3] (NaN = invalid) correspondences
 
 
-def _seed_depth(tr: Tracks, depths: list[np.ndarray]) -> np.ndarray:
-    """[M] depth of each track at its seed frame."""
-    out = np.zeros(len(tr.seed_frame), np.float32)
-    for f in np.unique(tr.seed_frame):
-        m = tr.seed_frame == f
-        out[m] = depth_at(depths[f], tr.uv[m, f])
-    return out
+def _same_motion(a: PartMotion, b: PartMotion, max_deg: float = 5.0, max_dist: float = 0.03,
+                 max_joint: float = 0.15) -> bool:
+    """Two groups that are one part: same type, axis and joint values over the video."""
+    from video2sim.metrics import axis_angle_deg, line_distance
+
+    if a.motion_type != b.motion_type or axis_angle_deg(a.direction, b.direction) > max_deg:
+        return False
+    if a.motion_type in ("R", "RT") and line_distance(a.point, a.direction, b.point, b.direction) > max_dist:
+        return False
+    sign = np.sign(a.direction @ b.direction)
+    return (np.abs(a.phi - sign * b.phi).max() < max_joint) and (np.abs(a.alpha - sign * b.alpha).max() < max_joint / 3)
+
+
+def _merge_duplicates(motions: list[PartMotion], groups: list) -> tuple[list, list]:
+    """Fold groups whose motion duplicates a larger group's (one part split by RANSAC) into it."""
+    order = np.argsort([-len(g.tracks) for g in groups])
+    keep: list[int] = []
+    for i in order:
+        j = next((k for k in keep if _same_motion(motions[k], motions[i])), None)
+        if j is None:
+            keep.append(i)
+        else:
+            groups[j].tracks = np.concatenate([groups[j].tracks, groups[i].tracks])
+    keep.sort()
+    return [motions[k] for k in keep], [groups[k] for k in keep]
 
 
 def _progress(it, desc, enable=True, **kw):
@@ -76,17 +93,12 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
         bw.append(flow(images[i + 1], images[i]))
     t_pre = time.perf_counter()
 
-    # tracks from frame 0, and re-seeded at keyframes to follow parts whose tracks die
-    seeds = {0: seed_grid(depths[0], cfg.track_stride)}
-    for f in range(cfg.reseed_every, n - 2, cfg.reseed_every):
-        seeds[f] = seed_grid(depths[f], cfg.track_stride + 1)
-    tr_all = chain(fw, bw, depths, cap.K, c2w, seeds, both_ways=False)
-    z_seed = _seed_depth(tr_all, depths)
-    first = tr_all.seed_frame == 0
-    tr = Tracks(tr_all.uv[first], tr_all.xyz[first], tr_all.seed_frame[first])
-    z0 = z_seed[first]
+    # tracks from frame 0, re-anchored to frame 0's appearance (no accumulated drift); where
+    # they die, the parts are followed along their axes by depth (initialise.init_part)
+    tr = chain(fw, bw, depths, cap.K, c2w, {0: seed_grid(depths[0], cfg.track_stride)}, images=images)
+    z0 = depth_at(depths[0], tr.uv[:, 0])
     cand = moving_candidates(tr, z0, cfg.seg, free_space_evidence(tr, depths, cap.K, c2w, cfg.seg))
-    groups = [extend_group(tr_all, g, z_seed, cfg.seg) for g in group_rigid(tr, cand, z0, cfg.seg)]
+    groups = group_rigid(tr, cand, z0, cfg.seg)
     motions: list[PartMotion] = []
     kept = []
     from video2sim.icp import frame_cloud
@@ -100,6 +112,7 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
             continue
         motions.append(pm)
         kept.append(g)
+    motions, kept = _merge_duplicates(motions, kept)
     t_init = time.perf_counter()
 
     # dense labels: frame 0 inside the dilated track footprint, then every frame

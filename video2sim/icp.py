@@ -109,7 +109,7 @@ def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
 
 
 def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
-                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03):
+                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03, per_frame: bool = True):
     """Refine one screw axis and all per-frame joint values against every frame's depth
     (point-to-plane, projective association, Huber weights), alternating per-frame joint
     updates with axis updates. src [P, 3] / src_n [P, 3]: the part at frame 0.
@@ -133,7 +133,7 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
     eps = 1e-5
     for _ in range(rounds):
         # per-frame joint values, axis fixed
-        for t in range(1, n):
+        for t in range(1, n) if per_frame else ():
             x = np.array([v for v, u in ((phi[t], use_phi), (alpha[t], use_alpha)) if u])
             for _ in range(4):
                 r, assoc = residuals(d, q, t, phi[t], alpha[t])
@@ -185,3 +185,57 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
         p[:nparam] = step
         d, q = axis_of(p)
     return d, q, phi, alpha
+
+
+def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, x_prev, depth: np.ndarray, K, c2w,
+                 span=(np.radians(25.0), 0.06), steps: int = 51, tol_abs: float = 0.015, tol_rel: float = 0.02):
+    """Joint value(s) of one frame by exhaustive search around ``x_prev`` ([phi], [alpha] or
+    [phi, alpha]): each candidate carries the part's frame-0 points src [P, 3] (normals
+    src_n [P, 3]) to the frame, where front-facing points score +1 if the frame's depth agrees
+    and -2 if the frame sees through them (occluded points score 0). Coarse grid, then a
+    finer one around the best. Robust where local point-to-plane fits fall into wrong minima.
+    Returns (x, best score per point)."""
+    x_prev = np.atleast_1d(np.asarray(x_prev, float))
+    h, w = depth.shape
+    cam = c2w[:3, 3]
+
+    def score(cands: np.ndarray) -> np.ndarray:  # cands [C, len(x)]
+        out = np.zeros(len(cands))
+        for i, x in enumerate(cands):
+            phi = x[0] if kind in ("R", "RT") else 0.0
+            alpha = x[-1] if kind in ("T", "RT") else 0.0
+            T = screw_transform(direction, point, phi, alpha)
+            Q = apply(T, src)
+            nQ = src_n @ T[:3, :3].T
+            uv, z = project(Q, K, c2w)
+            px = np.floor(uv).astype(int)
+            ok = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+            ok &= np.einsum("ij,ij->i", nQ, cam - Q) > 0
+            d = np.zeros(len(Q))
+            d[ok] = depth[px[ok, 1], px[ok, 0]]
+            ok &= d > 0
+            tol = tol_abs + tol_rel * z
+            agree = ok & (np.abs(d - z) < tol)
+            through = ok & (d > z + tol)
+            out[i] = (agree.sum() - 2.0 * through.sum()) / len(Q)
+        return out
+
+    def grid(centre, half, n):
+        axes = []
+        k = 0
+        if kind in ("R", "RT"):
+            axes.append(np.linspace(centre[k] - half[0], centre[k] + half[0], n))
+            k += 1
+        if kind in ("T", "RT"):
+            axes.append(np.linspace(centre[k] - half[1], centre[k] + half[1], n))
+        mesh = np.meshgrid(*axes, indexing="ij")
+        return np.stack([m.ravel() for m in mesh], 1)
+
+    n1 = steps if kind != "RT" else 21
+    cands = grid(x_prev, span, n1)
+    s = score(cands)
+    best = cands[np.argmax(s)]
+    fine = (span[0] / (n1 - 1) * 2, span[1] / (n1 - 1) * 2)
+    cands = grid(best, fine, 11)
+    s2 = score(cands)
+    return cands[np.argmax(s2)], float(s2.max())

@@ -69,6 +69,13 @@ def _normals_at(cloud, K, c2w, pts: np.ndarray) -> np.ndarray:
     return n
 
 
+def _depth_of(cloud, c2w) -> np.ndarray:
+    """z-depth [H, W] of a frame_cloud (0 where invalid)."""
+    P, _, valid = cloud
+    z = (P - c2w[:3, 3]) @ c2w[:3, 2]
+    return np.where(valid, z, 0.0)
+
+
 def _fill_frames(values: np.ndarray, frames: list[int], n: int) -> np.ndarray:
     """Joint values known at ``frames`` (and 0 at frame 0) -> all frames by interpolation."""
     known = [0] + list(frames)
@@ -106,14 +113,21 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
     elif mt == "T":
         phi[:] = 0.0
     if clouds is not None:
-        from video2sim.icp import refine_screw
+        from video2sim.icp import joint_search, refine_screw
 
         ok = np.isfinite(X0).all(1)
         src = X0[ok] if ok.sum() <= 2000 else X0[ok][rng.choice(ok.sum(), 2000, replace=False)]
-        P0, N0, _ = clouds[0]
-        uv = tr.uv[idx, 0][ok] if ok.sum() <= 2000 else None
         src_n = _normals_at(clouds[0], K, c2w[0], src)
-        d, q, phi, alpha = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
+        last_tracked = max(T)
+        for t in range(last_tracked + 1, n):  # tracks lost: search along the axis
+            x_prev = {"R": [phi[t - 1]], "T": [alpha[t - 1]], "RT": [phi[t - 1], alpha[t - 1]]}[mt]
+            x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]),
+                                K, c2w[t])
+            if mt in ("R", "RT"):
+                phi[t] = x[0]
+            if mt in ("T", "RT"):
+                alpha[t] = x[-1]
+        d, q, phi, alpha = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w, per_frame=False)
     # orient: positive joint values for the opening direction (the larger excursion)
     main = phi if mt in ("R", "RT") else alpha
     if main[np.argmax(np.abs(main))] < 0:

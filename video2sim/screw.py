@@ -162,7 +162,9 @@ def fit_axis_to_transforms(Ts: dict, centroid: np.ndarray, kind: str):
     Direction: principal direction of the rotation vectors (R, RT) or of the centroid
     displacements (T). Point: least squares of (I - R_t) q = t_t - alpha_t d over frames,
     constrained to the plane through the centroid normal to d. Joint values per frame:
-    phi_t = rotvec_t . d, alpha_t = d . t_t (exact for a screw about the line).
+    phi_t = rotvec_t . d, alpha_t = d . (T_t c - c) for the part centroid c (exact for a screw
+    about the line; measured at the centroid, not the world origin, so that a small error in d
+    leaks only angle x |c - axis| into the slide instead of angle x |origin - axis|).
     Returns (d [3], q [3], {t: phi}, {t: alpha})."""
     frames = sorted(t for t in Ts if t != 0)
     c = centroid
@@ -177,7 +179,7 @@ def fit_axis_to_transforms(Ts: dict, centroid: np.ndarray, kind: str):
     if (V @ d).sum() < 0:
         d = -d
     phi = {t: float(V[i] @ d) for i, t in enumerate(frames)}
-    alpha = {t: float(d @ Ts[t][:3, 3]) for t in frames}
+    alpha = {t: float(d @ (apply(Ts[t], c[None])[0] - c)) for t in frames}
     A = [np.sqrt(1e3) * d[None]]
     b = [np.sqrt(1e3) * np.array([d @ c])]
     for t in frames:

@@ -88,17 +88,30 @@ def moving_candidates(tr: Tracks, z0: np.ndarray, cfg: SegConfig, evidence: np.n
     return big.sum(1) >= cfg.cand_min_frames
 
 
-def _per_frame_transforms(tr: Tracks, idx: np.ndarray, thr: np.ndarray, rng) -> dict:
-    """Kabsch per frame over the group's tracks valid there (RANSAC-robust)."""
+def _per_frame_transforms(tr: Tracks, idx: np.ndarray, thr: np.ndarray, rng, max_step_deg: float = 20.0,
+                          max_step_m: float = 0.15, min_frac: float = 0.1) -> dict:
+    """Kabsch per frame over the group's tracks valid there (RANSAC-robust). The run stops at
+    the first frame with too few tracks or an implausible jump from the previous frame (the
+    surviving tracks have then slipped off the part); later frames are left unknown."""
+    from scipy.spatial.transform import Rotation
+
     out = {0: np.eye(4)}
     X0 = tr.xyz[idx, 0]
+    c = np.median(X0, axis=0)
+    prev = np.eye(4)
     for t in range(1, tr.xyz.shape[1]):
         m = np.isfinite(tr.xyz[idx, t, 0])
-        if m.sum() < 6:
-            continue
+        if m.sum() < max(6, min_frac * len(idx)):
+            break
         T, inl = ransac_rigid(X0[m], tr.xyz[idx[m], t], thr[idx[m]], iters=50, rng=rng)
-        if inl.sum() >= max(6, 0.3 * m.sum()):
-            out[t] = kabsch(X0[m][inl], tr.xyz[idx[m], t][inl])
+        if inl.sum() < max(6, 0.3 * m.sum()):
+            break
+        T = kabsch(X0[m][inl], tr.xyz[idx[m], t][inl])
+        dR = np.degrees(np.linalg.norm(Rotation.from_matrix(T[:3, :3] @ prev[:3, :3].T).as_rotvec()))
+        dc = np.linalg.norm(apply(T, c[None]) - apply(prev, c[None]))
+        if dR > max_step_deg or dc > max_step_m:
+            break
+        out[t] = prev = T
     return out
 
 
@@ -234,54 +247,3 @@ def clean_labels(labels: np.ndarray, n_parts: int, min_pixels: int) -> np.ndarra
                 out[cc == c] = k
     return out
 
-
-def extend_group(tr: Tracks, g: Group, z_seed: np.ndarray, cfg: SegConfig, seed: int = 0, min_tracks: int = 12) -> Group:
-    """Follow a group past the frames where its frame-0 tracks die: at the latest keyframe
-    ``a`` with a known transform, take tracks seeded at ``a`` that move rigidly with the group
-    over the frames where its motion is known (and are not static), and chain
-    T_t = T_{a->t} T_a from them; repeat from the next keyframe."""
-    rng = np.random.default_rng(seed)
-    n = tr.xyz.shape[1]
-    thr = _thresh(z_seed, cfg.fit_abs, cfg.fit_rel)
-    seeds = sorted(set(tr.seed_frame.tolist()) - {0})
-    T = dict(g.T)
-    while True:
-        last = max(T)
-        if last >= n - 1:
-            break
-        cands = [a for a in seeds if a in T and a < last]
-        cands = [a for a in cands if a <= last - 2] or cands
-        if not cands:
-            break
-        a = max(cands)
-        idx = np.flatnonzero(tr.seed_frame == a)
-        Xa = tr.xyz[idx, a]
-        Ta_inv = np.linalg.inv(T[a])
-        # membership over the overlap frames (a, last]
-        res, stat, cnt = np.zeros(len(idx)), np.zeros(len(idx)), np.zeros(len(idx))
-        for s in range(a + 1, last + 1):
-            if s not in T:
-                continue
-            ok = np.isfinite(tr.xyz[idx, s, 0])
-            pred = apply(T[s] @ Ta_inv, Xa[ok])
-            res[ok] += np.linalg.norm(pred - tr.xyz[idx[ok], s], axis=1) < thr[idx[ok]]
-            stat[ok] += np.linalg.norm(Xa[ok] - tr.xyz[idx[ok], s], axis=1) < thr[idx[ok]]
-            cnt[ok] += 1
-        member = (cnt >= 1) & (res >= np.maximum(1, 0.8 * cnt)) & (stat < res)
-        mem = idx[member]
-        if len(mem) < min_tracks:
-            break
-        added = False
-        for t in range(last + 1, n):
-            ok = np.isfinite(tr.xyz[mem, t, 0])
-            if ok.sum() < 6:
-                break
-            Tat, inl = ransac_rigid(Xa[member][ok], tr.xyz[mem[ok], t], thr[mem[ok]], iters=50, rng=rng)
-            if inl.sum() < max(6, 0.3 * ok.sum()):
-                break
-            Tat = kabsch(Xa[member][ok][inl], tr.xyz[mem[ok], t][inl])
-            T[t] = Tat @ T[a]
-            added = True
-        if not added:
-            break
-    return Group(g.tracks, T)

@@ -57,12 +57,38 @@ def seed_grid(depth: np.ndarray, stride: int, mask: np.ndarray | None = None) ->
     return np.stack([u[sel], v[sel]], 1)
 
 
+def _refine_from_seed(images: list[np.ndarray], fw: list[np.ndarray], f: int, uv: np.ndarray) -> None:
+    """Replace chained positions of tracks seeded at frame f by drift-free ones: the dense
+    flow f -> t is composed from consecutive flows, then re-estimated directly between the
+    images f and t (DIS uses a same-size float flow argument as its initialisation), so each step is anchored to frame f's
+    appearance instead of accumulating per-step errors. uv [M, N, 2] is updated in place
+    where tracks are alive; the next composition starts from the refined field."""
+    import cv2
+
+    n = len(images)
+    h, w = images[0].shape[:2]
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    g0 = cv2.cvtColor(images[f], cv2.COLOR_RGB2GRAY)
+    F = np.zeros((h, w, 2), np.float32)
+    for t in range(f + 1, n):
+        step = cv2.remap(fw[t - 1], gx + F[..., 0], gy + F[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        F = F + step
+        F = dis.calc(g0, cv2.cvtColor(images[t], cv2.COLOR_RGB2GRAY), F.copy())
+        alive = np.isfinite(uv[:, t, 0])
+        if alive.any():
+            uv[alive, t] = uv[alive, f] + sample(F, uv[alive, f])
+
+
 def chain(fw: list[np.ndarray], bw: list[np.ndarray], depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray,
-          seeds: dict[int, np.ndarray], fb_px: float = 1.5, fb_rel: float = 0.1, both_ways: bool = True) -> Tracks:
+          seeds: dict[int, np.ndarray], fb_px: float = 1.5, fb_rel: float = 0.1, both_ways: bool = True,
+          images: list[np.ndarray] | None = None) -> Tracks:
     """Advance tracks seeded at {frame: uv [M_f, 2]} through the video.
 
     ``fw[t]`` / ``bw[t]`` are the flows t -> t+1 and t+1 -> t ([H, W, 2]). Tracks seeded after
-    frame 0 are also followed backwards to frame 0 when ``both_ways``. Returns all tracks."""
+    frame 0 are also followed backwards to frame 0 when ``both_ways``. With ``images``, the
+    forward positions are re-anchored to the seed frame (see _refine_from_seed); survival
+    still follows the consecutive-frame checks. Returns all tracks."""
     n = len(depths)
     h, w = depths[0].shape
     all_uv = []
@@ -92,6 +118,17 @@ def chain(fw: list[np.ndarray], bw: list[np.ndarray], depths: list[np.ndarray], 
                 alive[a[~ok]] = False
                 cur[a[ok]] = nxt[ok]
                 uv[a[ok], t] = nxt[ok]
+        if images is not None:
+            _refine_from_seed(images, fw, f, uv)
+            h_, w_ = depths[0].shape
+            for t in range(f + 1, n):  # re-anchored positions must stay in the image on valid depth
+                ok = np.isfinite(uv[:, t, 0])
+                bad = np.flatnonzero(ok)[(uv[ok, t, 0] < 0) | (uv[ok, t, 0] >= w_) | (uv[ok, t, 1] < 0)
+                                         | (uv[ok, t, 1] >= h_)]
+                uv[bad, t:] = np.nan
+                ok = np.isfinite(uv[:, t, 0])
+                bad = np.flatnonzero(ok)[depth_at(depths[t], uv[ok, t]) <= 0]
+                uv[bad, t] = np.nan
         all_uv.append(uv)
         all_seed.append(np.full(m, f))
     uv = np.concatenate(all_uv)

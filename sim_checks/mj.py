@@ -30,6 +30,7 @@ class MjJoint:
     lower: float
     upper: float
     actuator: int | None  # position actuator driving it, if any
+    limited: bool = True
     leader: int | None = None  # joint id this one follows through an equality
     polycoef: np.ndarray | None = None
 
@@ -76,10 +77,11 @@ class MjArticulation:
             if jt not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
                 raise UserError(f"joint {m.joint(i).name!r} is neither hinge nor slide: "
                                 "check only supports assets written by `video2sim export`")
-            lo, hi = (m.jnt_range[i] if m.jnt_limited[i] else (-np.inf, np.inf))
+            lo, hi = m.jnt_range[i]  # kept even where the limit is disabled (limited="false")
             self.joints.append(MjJoint(m.joint(i).name, i, "revolute" if jt == int(mujoco.mjtJoint.mjJNT_HINGE)
                                        else "prismatic", int(m.jnt_qposadr[i]), int(m.jnt_dofadr[i]),
-                                       m.body(int(m.jnt_bodyid[i])).name, float(lo), float(hi), act_of.get(i)))
+                                       m.body(int(m.jnt_bodyid[i])).name, float(lo), float(hi), act_of.get(i),
+                                       limited=bool(m.jnt_limited[i])))
         for e in range(m.neq):
             if int(m.eq_type[e]) == int(mujoco.mjtEq.mjEQ_JOINT) and m.eq_obj2id[e] >= 0:
                 f = self.joints[int(m.eq_obj1id[e])]

@@ -186,6 +186,7 @@ def physics_checks(asset: AssetInfo, cfg: PhysicsConfig, observed_pitch: dict[st
     noise = noise_stepping(m, cfg)
     sweeps = [sweep_joint(asset, j.name, cfg) for j in art.leaders if j.actuator is not None]
     unact = [f"joint {j.name} (link {j.body}): no actuator drives it" for j in art.leaders if j.actuator is None]
+    unact += [f"joint {j.name} (link {j.body}): the MJCF gives it no limits" for j in art.joints if not j.limited]
     helical = [helical_pitch(asset, f.name, cfg, (observed_pitch or {}).get(f.name)) for f in art.followers]
     fails = noise["failures"] + unact + [x for s in sweeps for x in s["failures"]] + \
         [x for h in helical for x in h["failures"]]

@@ -1,0 +1,197 @@
+"""video2sim check: replay IoU / depth against ground truth, perturbed assets fail and
+name the link, physics and cross-simulator numbers, CLI exit codes and user errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+
+from sim_check_helpers import gt_mesh_model, swap_type, tilt_axis, write_asset
+from sim_checks import CheckConfig, run_check
+from video2sim.cli import main as cli_main
+from video2sim.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = dict(frames=20, width=128, height=96)
+
+
+def _cfg(video=False, **kw) -> CheckConfig:
+    c = CheckConfig()
+    c.replay.video = video
+    for k, v in kw.items():
+        setattr(c, k, v)
+    return c
+
+
+@pytest.fixture(scope="module")
+def cabinet(synth_capture):
+    return synth_capture("cabinet", **SMALL)
+
+
+@pytest.fixture(scope="module")
+def liftchair(synth_capture):
+    return synth_capture("liftchair", **SMALL)
+
+
+@pytest.fixture(scope="module")
+def cabinet_asset(cabinet, tmp_path_factory):
+    return write_asset(gt_mesh_model(cabinet), tmp_path_factory.mktemp("cab") / "asset")
+
+
+@pytest.fixture(scope="module")
+def tilted_asset(cabinet, tmp_path_factory):
+    m = gt_mesh_model(cabinet)
+    tilt_axis(m, "door_hinge", 10.0)
+    return write_asset(m, tmp_path_factory.mktemp("tilt") / "asset")
+
+
+def test_replay_ground_truth_cabinet(cabinet, cabinet_asset):
+    """R + T parts with ground-truth meshes: per-link mean IoU >= 0.98, median depth error
+    <= 5 mm (sensor-noise depth), cross-sim poses <= 1e-6 m / 1e-4 deg, physics passes;
+    sim_check.json and the side-by-side video are written."""
+    rep = run_check(cabinet_asset, cabinet, cfg=_cfg(video=True))
+    assert rep["passed"], rep["failures"]
+    links = rep["replay"]["links"]
+    assert {n for n, s in links.items() if s["role"] == "part"} == {"door", "drawer"}
+    for name in ("door", "drawer"):
+        s = links[name]
+        assert s["iou_mean"] >= 0.98 and s["iou_min"] >= 0.9, (name, s["iou_mean"], s["iou_min"])
+        assert s["frames_compared"] == 20
+        assert s["depth_median_err_m"] <= 0.005, (name, s["depth_median_err_m"])
+    assert links["base"]["depth_median_err_m"] <= 0.005
+    # joint values replayed are the ground truth ones (frame 0 = joint zero)
+    gt = json.loads((cabinet / "ground_truth.json").read_text())
+    door = next(p for p in gt["parts"] if p["name"] == "door")
+    np.testing.assert_allclose([q["door_hinge"] for q in rep["replay"]["joint_values"]], door["rotation"], atol=1e-6)
+    for sim, r in rep["cross_sim"]["simulators"].items():
+        assert r["max_pos_err_m"] <= 1e-6 and r["max_rot_err_deg"] <= 1e-4, (sim, r)
+        assert not r["missing_links"]
+    assert rep["physics"]["passed"] and not rep["physics"]["noise"]["warnings"]
+    on_disk = json.loads(Path(rep["sim_check_json"]).read_text())
+    assert on_disk["passed"] and on_disk["thresholds"]["replay"]["iou_mean_min"] == 0.9
+    video = Path(rep["video"])
+    assert video.exists() and video.stat().st_size > 1000
+    import imageio.v3 as iio
+
+    frame = iio.imread(video, index=0)
+    assert frame.shape[:2] == (96, 3 * 128)  # video | render | overlay
+
+
+def test_replay_helical_liftchair(liftchair, tmp_path):
+    """RT helical part: the kinematic replay sets the slide from the MJCF coupling; the
+    physics check measures slide/hinge = pitch under the soft equality (1 %), PyBullet's
+    gear constraint gives the pitch (1 %)."""
+    asset = write_asset(gt_mesh_model(liftchair), tmp_path / "asset")
+    rep = run_check(asset, liftchair, cfg=_cfg())
+    assert rep["passed"], rep["failures"]
+    assert rep["replay"]["links"]["seat"]["iou_mean"] >= 0.98
+    gt = json.loads((liftchair / "ground_truth.json").read_text())
+    pitch = gt["parts"][0]["pitch"]
+    (h,) = rep["physics"]["helical"]
+    assert h["pitch_model"] == pytest.approx(pitch, rel=1e-9)
+    assert h["pitch_measured"] == pytest.approx(pitch, rel=0.01)
+    assert h["max_residual_m"] <= 2e-4
+    (g,) = rep["cross_sim"]["simulators"]["pybullet"]["gear"]
+    assert g["ratio"] == pytest.approx(pitch, rel=0.01)
+    np.testing.assert_allclose([q["seat_slide"] for q in rep["replay"]["joint_values"]],
+                               gt["parts"][0]["translation"], atol=1e-6)
+
+
+def test_tilted_axis_fails_and_names_link(cabinet, tilted_asset):
+    """Door hinge axis tilted by 10 deg: the door's replay IoU drops below 0.9 and the
+    failure names link door; the untouched drawer still matches."""
+    rep = run_check(tilted_asset, cabinet, cfg=_cfg(run_physics=False, run_cross_sim=False))
+    assert not rep["passed"]
+    links = rep["replay"]["links"]
+    assert links["door"]["iou_mean"] < 0.9
+    assert links["drawer"]["iou_mean"] >= 0.98
+    assert any(f.startswith("link door:") for f in rep["failures"]), rep["failures"]
+    assert not any("drawer" in f for f in rep["failures"]), rep["failures"]
+
+
+def test_swapped_type_fails_and_names_link(cabinet, tmp_path):
+    """Drawer slide exported as a hinge: the drawer does not follow the video; the
+    failures name link drawer and not the door."""
+    m = gt_mesh_model(cabinet)
+    swap_type(m, "drawer_slide")
+    asset = write_asset(m, tmp_path / "asset")
+    rep = run_check(asset, cabinet, cfg=_cfg(run_cross_sim=False))
+    assert not rep["passed"]
+    assert rep["replay"]["links"]["drawer"]["iou_mean"] < 0.9
+    assert any(f.startswith("link drawer:") for f in rep["failures"]), rep["failures"]
+    assert not any("door" in f for f in rep["failures"]), rep["failures"]
+
+
+def test_physics_fails_without_limits(cabinet_asset, tmp_path):
+    """A joint whose limit was dropped from the MJCF is driven past it: the physics
+    check fails naming that joint and link."""
+    from sim_checks.config import PhysicsConfig
+    from sim_checks.observations import load_asset
+    from sim_checks.physics import physics_checks
+
+    asset = tmp_path / "asset"
+    shutil.copytree(cabinet_asset, asset)
+    xml = (asset / "model.xml").read_text()
+    assert 'name="door_hinge" type="hinge"' in xml
+    (asset / "model.xml").write_text(xml.replace('name="door_hinge" type="hinge"',
+                                                 'name="door_hinge" type="hinge" limited="false"'))
+    rep = physics_checks(load_asset(asset), PhysicsConfig())
+    assert not rep["passed"]
+    assert any("joint door_hinge (link door)" in f and "overshot" in f for f in rep["failures"]), rep["failures"]
+
+
+def test_cli_exit_codes(cabinet, cabinet_asset, tilted_asset, capsys):
+    assert cli_main(["check", str(cabinet_asset), "--capture", str(cabinet), "--no-video"]) == 0
+    out = capsys.readouterr()
+    assert "check passed" in out.out and "door" in out.out
+    assert cli_main(["check", str(tilted_asset), "--capture", str(cabinet), "--no-video",
+                     "--skip-physics", "--skip-cross-sim"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and all(line.startswith("FAIL ") for line in err)
+    assert any("link door" in line for line in err)
+
+
+def test_user_errors(cabinet, cabinet_asset, tmp_path, capsys):
+    bare = tmp_path / "bare"
+    shutil.copytree(cabinet_asset, bare)
+    (bare / "asset.json").unlink()
+    with pytest.raises(UserError, match="asset.json"):
+        run_check(bare, cabinet)
+    nogt = tmp_path / "nogt"
+    shutil.copytree(cabinet, nogt)
+    (nogt / "ground_truth.json").unlink()
+    with pytest.raises(UserError, match="--analysis"):
+        run_check(cabinet_asset, nogt)
+    assert cli_main(["check", str(tmp_path / "missing"), "--capture", str(cabinet)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error:" in err[0]
+
+
+@pytest.mark.slow
+def test_exported_sample_passes(tmp_path):
+    """The shipped 40-frame 256x192 sample exported from ground truth with the real
+    meshing path (`video2sim export --from-ground-truth`, hull collision): the check
+    passes with every moving link's mean replay IoU >= 0.9."""
+    env = dict(os.environ, MUJOCO_GL="egl")
+    asset = tmp_path / "asset"
+    r = subprocess.run([sys.executable, "-m", "video2sim.cli", "export", "--from-ground-truth",
+                        str(ROOT / "samples" / "cabinet"), "--out", str(asset), "--collision", "hull"],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "video2sim.cli", "check", str(asset), "--capture",
+                        str(ROOT / "samples" / "cabinet"), "--no-video"],
+                       capture_output=True, text=True, env=env, timeout=300)
+    rep = json.loads((asset / "sim_check.json").read_text())
+    assert r.returncode == 0, r.stdout + r.stderr
+    for name, s in rep["replay"]["links"].items():
+        if s["role"] == "part":
+            assert s["iou_mean"] >= 0.9, (name, s["iou_mean"])

@@ -186,7 +186,6 @@ def render_reference(
     valid = proj["valid"]
     order = torch.argsort(proj["depth"].detach(), stable=True)  # front to back
     tiles_x, tiles_y = math.ceil(width / TILE), math.ceil(height / TILE)
-    out = torch.zeros(10, height, width, dtype=dtype)
     rows = []
     for ty in range(tiles_y):
         row = []
@@ -211,4 +210,9 @@ def render_reference(
             row.append(vals.T.reshape(10, y1 - y0, x1 - x0))
         rows.append(torch.cat(row, dim=2))
     out = torch.cat(rows, dim=1)
+    inputs = (means, quats, scales, opacities, colors, viewmat)
+    if torch.is_grad_enabled() and not out.requires_grad and any(t.requires_grad for t in inputs):
+        # nothing visible: keep the graph connected so that backward() gives zero
+        # gradients (as the C++ backend does) instead of an error
+        out = out + sum(0.0 * t.sum() for t in inputs if t.requires_grad)
     return out

@@ -723,9 +723,10 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor quats, tor
     check_inputs(means, quats, scales, opac, colors, viewmat, K, bg);
     const int64_t N = means.size(0);
     auto opts = means.options();
-    torch::Tensor img = torch::zeros({NCH, H, W}, opts);
-    torch::Tensor aux = torch::zeros({3, H, W}, opts);
-    torch::Tensor proj = torch::zeros({N, PSTRIDE}, opts);
+    // every entry is written below (all pixels of all tiles, all records)
+    torch::Tensor img = torch::empty({NCH, H, W}, opts);
+    torch::Tensor aux = torch::empty({3, H, W}, opts);
+    torch::Tensor proj = torch::empty({N, PSTRIDE}, opts);
     std::vector<int32_t> offsets, ids;
     AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "splat_forward", [&] {
         PhaseTimer pt;

@@ -142,19 +142,19 @@ def test_observed_points_respect_occlusion(cabinet_meshes):
     assert errs[0]["observed"] == len(strict)
 
 
-def test_ground_truth_meshing_chamfer_faucet(tmp_path_factory):
-    """Freshly synthesised faucet (sensor depth, 40 frames, 256x192): the small lever and
-    the counter it sits on are each within 1 cm Chamfer of the true geometry (accuracy
-    within 5 mm): the counter is wider than the lever's swept box but finite, so it is kept
-    and not mistaken for the room."""
+def test_ground_truth_meshing_chamfer_drawer_links(tmp_path_factory):
+    """Freshly synthesised six-drawer cabinet (sensor depth, 40 frames, 256x192): every
+    drawer, its inside included (seen only through the opening, in slivers), is within 1 cm
+    Chamfer of its true geometry and accurate to 5 mm."""
     from video2sim.meshing import ground_truth_link_errors
 
-    cap, parts, gt, meshes = _synth_meshes(tmp_path_factory, "faucet")
+    cap, parts, gt, meshes = _synth_meshes(tmp_path_factory, "drawer")
     errs = ground_truth_link_errors(cap, parts, gt, meshes)
     assert set(errs) == {0} | {p.id for p in parts}
-    for k, r in errs.items():
-        assert r["observed"] > 100, (k, r)
-        assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (k, r)
+    for p in parts:
+        r = errs[p.id]
+        assert r["observed"] > 100, (p.id, r)
+        assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (p.id, r)
 
 
 def test_ground_truth_meshing_liftchair_base_not_empty(tmp_path_factory):

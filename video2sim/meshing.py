@@ -363,7 +363,7 @@ def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: Mesh
         vs = cfg.voxel_size
         m = fuse(_crop_views(views[0], lo, hi), vs, cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold,
                  cfg.block_count)
-        m = _remove_env_planes(m, allp.min(0), allp.max(0), cfg, (lo, hi))
+        m = _remove_env_planes(m, allp.min(0), allp.max(0), cfg)
 
         def attached(comp):
             d, _ = moving.query(comp.vertices, distance_upper_bound=cfg.attach_distance)

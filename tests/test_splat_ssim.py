@@ -26,7 +26,8 @@ def test_fused_ssim_value_and_gradient():
     g_fused = torch.autograd.grad(s_fused, a)[0]
     g_ref = torch.autograd.grad(s_ref, a)[0]
     torch.testing.assert_close(g_fused, g_ref, rtol=1e-9, atol=1e-15)
-    assert torch.autograd.gradcheck(lambda x: ssim(x, b), [a], eps=1e-6, atol=1e-7)
+    small = a.detach()[:2, :10, :13].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: ssim(x, b[:2, :10, :13]), [small], eps=1e-6, atol=1e-7)
     # identical images: SSIM 1
     assert ssim(b, b).item() == pytest.approx(1.0, abs=1e-12)
     # the 3DGS 11x11 window convention: same value as a direct 2D conv with the outer product

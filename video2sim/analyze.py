@@ -124,15 +124,21 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
         splat[uv[:, 1], uv[:, 0]] = 1
     region0 = cv2.dilate(splat, ker) > 0
     Ms = [pm.transforms() for pm in motions]
-    lab0 = clean_labels(hypothesis_labels(0, depths, cap.K, c2w, Ms, region0, cfg.seg), len(motions),
-                        cfg.seg.min_part_pixels)
-    keep = [k for k in range(1, len(motions) + 1) if (lab0 == k).sum() >= cfg.seg.min_part_pixels]
-    remap = np.zeros(len(motions) + 1, np.int32)
-    remap[keep] = np.arange(1, len(keep) + 1)
-    motions = [motions[k - 1] for k in keep]
-    kept = [kept[k - 1] for k in keep]
-    Ms = [Ms[k - 1] for k in keep]
-    lab0 = remap[lab0]
+    # frame-0 labels; a part whose own tracks mostly lose to other hypotheses is not a part
+    while True:
+        lab0 = clean_labels(hypothesis_labels(0, depths, cap.K, c2w, Ms, region0, cfg.seg), len(motions),
+                            cfg.seg.min_part_pixels)
+        support = []
+        for k, g in enumerate(kept, start=1):
+            uv = np.floor(tr.uv[g.tracks, 0]).astype(int)
+            support.append(float(np.mean(lab0[uv[:, 1], uv[:, 0]] == k)))
+        keep = [k for k in range(1, len(motions) + 1)
+                if (lab0 == k).sum() >= cfg.seg.min_part_pixels and support[k - 1] >= cfg.seg.min_track_support]
+        if len(keep) == len(motions):
+            break
+        motions = [motions[k - 1] for k in keep]
+        kept = [kept[k - 1] for k in keep]
+        Ms = [Ms[k - 1] for k in keep]
     from video2sim.geometry import backproject
 
     P0 = backproject(depths[0], cap.K, c2w[0])
@@ -156,7 +162,7 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
     return InitResult(motions, labels, timing, track_out)
 
 
-def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None) -> None:
+def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None, capture: Path | None = None) -> None:
     """analysis.json + segmentation/ + init/tracks.npz into ``out`` (atomically: temp dir, then rename)."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -169,6 +175,8 @@ def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None)
         timing = {**res.timing, **(extra_timing or {})}
         doc = {"version": 1, "frame": "world", "units": {"length": "m", "angle": "rad"}, "parts": parts,
                "init": {"parts": parts}, "timing": timing}
+        if capture is not None:  # read by `video2sim export` to find the frames again
+            doc["capture"] = str(Path(capture).resolve())
         (tmp / "analysis.json").write_text(json.dumps(doc, indent=1))
         (tmp / "init").mkdir()
         np.savez_compressed(tmp / "init" / "tracks.npz",

@@ -188,12 +188,15 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
 
 
 def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, x_prev, depth: np.ndarray, K, c2w,
-                 span=(np.radians(25.0), 0.06), steps: int = 51, tol_abs: float = 0.015, tol_rel: float = 0.02):
+                 span=(np.radians(25.0), 0.06), steps: int = 51, tol_abs: float = 0.015, tol_rel: float = 0.02,
+                 min_gain: float = 0.05):
     """Joint value(s) of one frame by exhaustive search around ``x_prev`` ([phi], [alpha] or
     [phi, alpha]): each candidate carries the part's frame-0 points src [P, 3] (normals
     src_n [P, 3]) to the frame, where front-facing points score +1 if the frame's depth agrees
     and -2 if the frame sees through them (occluded points score 0). Coarse grid, then a
-    finer one around the best. Robust where local point-to-plane fits fall into wrong minima.
+    finer one around the best; the previous value is kept unless the best beats it by
+    ``min_gain`` (a fraction of the points). Robust where local point-to-plane fits fall
+    into wrong minima.
     Returns (x, best score per point)."""
     x_prev = np.atleast_1d(np.asarray(x_prev, float))
     h, w = depth.shape
@@ -238,4 +241,7 @@ def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
     fine = (span[0] / (n1 - 1) * 2, span[1] / (n1 - 1) * 2)
     cands = grid(best, fine, 11)
     s2 = score(cands)
+    hold = float(score(x_prev[None])[0])
+    if s2.max() < hold + min_gain:  # no clear evidence of a change: the part stays where it was
+        return x_prev, hold
     return cands[np.argmax(s2)], float(s2.max())

@@ -23,6 +23,7 @@ class AxisConfig:
     phi_min: float = 0.05 * np.pi  # motion-type rule (paper Sec. 5.4)
     alpha_min_frac: float = 0.1  # x radius of the part's enclosing sphere
     max_fit_tracks: int = 250
+    occam_ratio: float = 1.3  # R or T instead of RT if its track residual is within this factor
     pitch_rms_frac: float = 0.1  # helical if |alpha - pitch*phi| rms <= this x max|alpha| (and <= 1 cm)
 
 
@@ -76,6 +77,18 @@ def _depth_of(cloud, c2w) -> np.ndarray:
     return np.where(valid, z, 0.0)
 
 
+def _track_residual(tr: Tracks, idx: np.ndarray, d, q, phi: dict, alpha: dict) -> float:
+    """Median distance between tracked points and the screw model's prediction, over the
+    tracked frames."""
+    X0 = tr.xyz[idx, 0]
+    res = []
+    for t in phi:
+        ok = np.isfinite(tr.xyz[idx, t, 0])
+        T = screw_transform(d, q, phi[t], alpha[t])
+        res.append(np.linalg.norm(apply(T, X0[ok]) - tr.xyz[idx[ok], t], axis=1))
+    return float(np.median(np.concatenate(res))) if res else np.inf
+
+
 def _fill_frames(values: np.ndarray, frames: list[int], n: int) -> np.ndarray:
     """Joint values known at ``frames`` (and 0 at frame 0) -> all frames by interpolation."""
     known = [0] + list(frames)
@@ -105,6 +118,12 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
                      cfg.phi_min, cfg.alpha_min_frac)
     if mt is None:
         return PartMotion(None, d, q, np.zeros(n), np.zeros(n), None, radius)
+    if mt == "RT":  # model selection: a slide (or turn) must explain the tracks, not just appear in the fit
+        res = {k: _track_residual(tr, idx, d, q, phi_d if k != "T" else {t: 0.0 for t in phi_d},
+                                  alpha_d if k != "R" else {t: 0.0 for t in alpha_d}) for k in ("R", "T", "RT")}
+        simple = [k for k in ("R", "T") if res[k] <= cfg.occam_ratio * res["RT"]]
+        if simple:
+            mt = min(simple, key=res.get)
     frames = sorted(phi_d)
     phi = _fill_frames(np.array([0.0] + [phi_d.get(t, 0.0) for t in range(1, n)]), frames, n)
     alpha = _fill_frames(np.array([0.0] + [alpha_d.get(t, 0.0) for t in range(1, n)]), frames, n)

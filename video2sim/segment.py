@@ -32,6 +32,7 @@ class SegConfig:
     fit_abs: float = 0.012  # rigid-fit inlier threshold, m
     fit_rel: float = 0.012  # of depth
     min_group_tracks: int = 12
+    member_quantile: float = 0.8  # of a track's per-frame residuals, must be below the threshold
     ransac_iters: int = 300
     max_groups: int = 12
     hyp_frames: int = 12  # frames each pixel is checked against
@@ -39,6 +40,7 @@ class SegConfig:
     depth_rel: float = 0.02  # of depth
     region_dilate_px: int = 15
     min_part_pixels: int = 40  # at frame 0, full resolution
+    min_track_support: float = 0.3  # fraction of a group's own tracks its frame-0 label must keep
 
 
 @dataclass
@@ -153,7 +155,9 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
                 res[:, t] = np.linalg.norm(pred - tr.xyz[left, t], axis=1)
                 moved[:, t] = np.linalg.norm(pred - X0[left], axis=1) > thr_c[left]
             ok = np.isfinite(res)
-            med = np.array([np.median(r[o]) if o.any() else np.inf for r, o in zip(res, ok)])
+            # a high quantile, not the median: parts that move at other times (drawers of one
+            # cabinet) must not ride along with the group's majority
+            med = np.array([np.quantile(r[o], cfg.member_quantile) if o.any() else np.inf for r, o in zip(res, ok)])
             # evidence: frames where the hypothesis moves the track and the track follows
             follows = ((res < thr[left, None]) & moved & ok).sum(1)
             members = left[(med < thr[left]) & (follows >= 2)]
@@ -164,7 +168,40 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
             continue
         groups.append(Group(members, _per_frame_transforms(tr, members, thr, rng)))
         left = np.setdiff1d(left, members)
-    return groups
+    return merge_groups(tr, groups, thr, rng)
+
+
+def _explains(tr: Tracks, a: Group, b: Group, thr: np.ndarray) -> bool:
+    """Does group a's motion explain group b's tracks (median residual below threshold over
+    the frames where a's motion is known, and b's tracks move there)?"""
+    X0 = tr.xyz[b.tracks, 0]
+    res = []
+    for t, T in a.T.items():
+        if t == 0:
+            continue
+        ok = np.isfinite(tr.xyz[b.tracks, t, 0])
+        if ok.sum() < 3:
+            continue
+        moved = np.linalg.norm(apply(T, X0[ok]) - X0[ok], axis=1) > thr[b.tracks[ok]]
+        r = np.linalg.norm(apply(T, X0[ok]) - tr.xyz[b.tracks[ok], t], axis=1) / thr[b.tracks[ok]]
+        res.append(r[moved])
+    res = np.concatenate(res) if res else np.array([])
+    return res.size >= 10 and float(np.quantile(res, 0.8)) < 1.5
+
+
+def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng) -> list[Group]:
+    """One part split by RANSAC (noisy tracks on dark, low-texture surfaces) comes out as
+    several groups; fold a group into a larger one whose motion explains its tracks."""
+    groups = sorted(groups, key=lambda g: -len(g.tracks))
+    out: list[Group] = []
+    for g in groups:
+        host = next((h for h in out if _explains(tr, h, g, thr)), None)
+        if host is None:
+            out.append(g)
+        else:
+            host.tracks = np.concatenate([host.tracks, g.tracks])
+            host.T = _per_frame_transforms(tr, host.tracks, thr, rng)
+    return out
 
 
 def _sample_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -214,20 +251,26 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
     margin = order[-1] - order[-2]
     lab = np.zeros(len(X), np.int32)
     # a part needs a clear margin and positive evidence against the static hypothesis
-    conf = (margin >= 2.0) & ((best == 0) | (static_through >= 1))
+    # (or, for parts moving towards the camera that hide their old place, a wider margin)
+    conf = (margin >= 2.0) & ((best == 0) | (static_through >= 1) | (margin >= 3.0))
     lab[conf] = best[conf]
     labels[sel] = lab
-    # ambiguous pixels (both hypotheses agree, e.g. next to a hinge): majority of confident neighbours
+    # ambiguous pixels (two hypotheses explain the pixel equally, e.g. next to a hinge): the
+    # label of their confident neighbours, if that label explains them no worse than static
     confident = np.zeros(d.shape, bool)
     confident[sel] = conf
     amb = sel & ~confident
-    for _ in range(2):
-        counts = np.stack([cv2.boxFilter(((labels == k) & confident).astype(np.float32), -1, (9, 9), normalize=False)
+    if amb.any():
+        counts = np.stack([cv2.boxFilter(((labels == k) & confident).astype(np.float32), -1, (7, 7), normalize=False)
                            for k in range(len(hyps))])
-        fill = amb & (counts.sum(0) > 0)
-        labels[fill] = np.argmax(counts, axis=0)[fill]
-        confident = confident | fill
-        amb = amb & ~fill
+        cand = np.argmax(counts, axis=0)
+        idx = np.flatnonzero(sel.ravel())
+        amb_pts = ~conf
+        c = cand.ravel()[idx[amb_pts]]
+        ok = (counts.sum(0).ravel()[idx[amb_pts]] > 0) & (score[c, np.flatnonzero(amb_pts)] >= score[0, np.flatnonzero(amb_pts)])
+        flat = labels.ravel()
+        flat[idx[amb_pts][ok]] = c[ok]
+        labels = flat.reshape(labels.shape)
     return labels
 
 

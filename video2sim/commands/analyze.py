@@ -28,7 +28,7 @@ def run(args) -> int:
     res = run_init(cap, InitConfig(flow_model=args.flow_model), progress=not args.quiet)
     if not res.parts:
         raise UserError("no moving part found: open the part further, or check depth and poses")
-    write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0})
+    write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0}, capture=Path(args.capture))
     for k, pm in enumerate(res.parts, start=1):
         print(f"part {k}: {pm.motion_type} axis {pm.direction.round(3).tolist()} through {pm.point.round(3).tolist()}"
               f" pitch {pm.pitch}")

@@ -132,10 +132,14 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
         for k, g in enumerate(kept, start=1):
             uv = np.floor(tr.uv[g.tracks, 0]).astype(int)
             support.append(float(np.mean(lab0[uv[:, 1], uv[:, 0]] == k)))
-        keep = [k for k in range(1, len(motions) + 1)
-                if (lab0 == k).sum() >= cfg.seg.min_part_pixels and support[k - 1] >= cfg.seg.min_track_support]
-        if len(keep) == len(motions):
+        bad = [k for k in range(1, len(motions) + 1)
+               if (lab0 == k).sum() < cfg.seg.min_part_pixels or support[k - 1] < cfg.seg.min_track_support]
+        if not bad:
             break
+        # drop one part at a time (the least supported): two halves of one part each fall
+        # below the bar while they compete, but the survivor passes once the other is gone
+        worst = min(bad, key=lambda k: (support[k - 1], (lab0 == k).sum()))
+        keep = [k for k in range(1, len(motions) + 1) if k != worst]
         motions = [motions[k - 1] for k in keep]
         kept = [kept[k - 1] for k in keep]
         Ms = [Ms[k - 1] for k in keep]

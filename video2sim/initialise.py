@@ -23,7 +23,7 @@ class AxisConfig:
     phi_min: float = 0.05 * np.pi  # motion-type rule (paper Sec. 5.4)
     alpha_min_frac: float = 0.1  # x radius of the part's enclosing sphere
     max_fit_tracks: int = 250
-    occam_ratio: float = 1.3  # R or T instead of RT if its track residual is within this factor
+    occam_ratio: float = 1.5  # R or T instead of RT if its track residual (75th percentile) is within this factor
     pitch_rms_frac: float = 0.1  # helical if |alpha - pitch*phi| rms <= this x max|alpha| (and <= 1 cm)
 
 
@@ -78,7 +78,7 @@ def _depth_of(cloud, c2w) -> np.ndarray:
 
 
 def _track_residual(tr: Tracks, idx: np.ndarray, d, q, phi: dict, alpha: dict) -> float:
-    """Median distance between tracked points and the screw model's prediction, over the
+    """75th percentile of the distances between tracked points and the screw model's prediction, over the
     tracked frames."""
     X0 = tr.xyz[idx, 0]
     res = []
@@ -86,7 +86,7 @@ def _track_residual(tr: Tracks, idx: np.ndarray, d, q, phi: dict, alpha: dict) -
         ok = np.isfinite(tr.xyz[idx, t, 0])
         T = screw_transform(d, q, phi[t], alpha[t])
         res.append(np.linalg.norm(apply(T, X0[ok]) - tr.xyz[idx[ok], t], axis=1))
-    return float(np.median(np.concatenate(res))) if res else np.inf
+    return float(np.quantile(np.concatenate(res), 0.75)) if res else np.inf
 
 
 def _fill_frames(values: np.ndarray, frames: list[int], n: int) -> np.ndarray:

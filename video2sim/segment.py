@@ -171,7 +171,7 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
     return merge_groups(tr, groups, thr, rng)
 
 
-def _explains(tr: Tracks, a: Group, b: Group, thr: np.ndarray) -> bool:
+def _explains(tr: Tracks, a: Group, b: Group, thr: np.ndarray, factor: float = 1.5) -> bool:
     """Does group a's motion explain group b's tracks (median residual below threshold over
     the frames where a's motion is known, and b's tracks move there)?"""
     X0 = tr.xyz[b.tracks, 0]
@@ -186,16 +186,26 @@ def _explains(tr: Tracks, a: Group, b: Group, thr: np.ndarray) -> bool:
         r = np.linalg.norm(apply(T, X0[ok]) - tr.xyz[b.tracks[ok], t], axis=1) / thr[b.tracks[ok]]
         res.append(r[moved])
     res = np.concatenate(res) if res else np.array([])
-    return res.size >= 10 and float(np.quantile(res, 0.8)) < 1.5
+    return res.size >= 10 and float(np.quantile(res, 0.8)) < factor
+
+
+def _adjacent(tr: Tracks, a: Group, b: Group, dist: float = 0.03) -> bool:
+    """Do the two groups touch at frame 0 (some track points closer than ``dist``)?"""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(tr.xyz[a.tracks, 0]).query(tr.xyz[b.tracks, 0], k=1)
+    return bool(np.min(d) < dist)
 
 
 def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng) -> list[Group]:
-    """One part split by RANSAC (noisy tracks on dark, low-texture surfaces) comes out as
-    several groups; fold a group into a larger one whose motion explains its tracks."""
+    """One part split by RANSAC (noisy tracks on dark, low-texture or thin surfaces) comes
+    out as several groups; fold a group into a larger one whose motion explains its tracks
+    (more loosely when the two touch)."""
     groups = sorted(groups, key=lambda g: -len(g.tracks))
     out: list[Group] = []
     for g in groups:
-        host = next((h for h in out if _explains(tr, h, g, thr)), None)
+        host = next((h for h in out if _explains(tr, h, g, thr) or
+                     (_adjacent(tr, h, g) and _explains(tr, h, g, thr, 3.0))), None)
         if host is None:
             out.append(g)
         else:

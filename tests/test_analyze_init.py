@@ -1,0 +1,65 @@
+"""`video2sim analyze --init-only` end to end on a small synthetic scene, scored against
+ground truth, and its clear errors on bad input."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from video2sim.metrics import evaluate_scene, summarize
+
+
+def _analyze(capture, out):
+    return subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(capture), "--out", str(out),
+                           "--init-only", "--quiet"], capture_output=True, text=True)
+
+
+def test_init_finds_a_slowly_opening_door(synth_capture, tmp_path):
+    """Room door (slow opening, uncovers the room behind), sensor depth, given poses.
+    Tolerances sit above what this scene measures today (IoU 0.94, AE 0.9 deg, PE 0.5 cm)."""
+    cap = synth_capture("door", frames=30, width=160, height=120, depth="sensor", seed=5)
+    proc = _analyze(cap, tmp_path / "pred")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "pred" / "analysis.json").read_text())
+    assert doc["units"] == {"length": "m", "angle": "rad"} and len(doc["parts"]) == 1
+    assert doc["init"]["parts"] == doc["parts"] and doc["timing"]["total_s"] > 0
+    m = summarize([evaluate_scene(tmp_path / "pred", cap)])["Mean"]
+    assert m["TA"] == 1.0 and m["FP"] == 0
+    assert m["IOU"] >= 0.85
+    assert m["AE"] <= 2.0 and m["PE"] <= 2.0
+    part = doc["parts"][0]
+    gt = json.loads((cap / "ground_truth.json").read_text())["parts"][0]
+    assert len(part["rotation"]) == 30
+    assert abs(max(part["rotation"]) - max(gt["rotation"])) < 0.1  # opening angle within ~6 deg
+
+
+def test_static_video_is_a_clear_error(synth_capture, tmp_path):
+    """Every frame the same (nothing moves): one line that says no moving part was found."""
+    src = synth_capture("cabinet", frames=6, width=96, height=72, depth="sensor")
+    cap = tmp_path / "static"
+    shutil.copytree(src, cap)
+    tf = json.loads((cap / "transforms.json").read_text())
+    for fr in tf["frames"]:
+        fr.update(file_path=tf["frames"][0]["file_path"], depth_file_path=tf["frames"][0]["depth_file_path"],
+                  transform_matrix=tf["frames"][0]["transform_matrix"])
+    (cap / "transforms.json").write_text(json.dumps(tf))
+    proc = _analyze(cap, tmp_path / "pred")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "no moving part" in proc.stderr
+    assert not (tmp_path / "pred").exists()
+
+
+@pytest.mark.parametrize("breakage", ["no_poses", "no_depth"])
+def test_missing_poses_or_depth_is_a_clear_error(synth_capture, tmp_path, breakage):
+    src = synth_capture("cabinet", frames=6, width=96, height=72, depth="sensor")
+    cap = tmp_path / "cap"
+    shutil.copytree(src, cap)
+    tf = json.loads((cap / "transforms.json").read_text())
+    for fr in tf["frames"]:
+        fr.pop("transform_matrix" if breakage == "no_poses" else "depth_file_path")
+    (cap / "transforms.json").write_text(json.dumps(tf))
+    proc = _analyze(cap, tmp_path / "pred")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert ("poses" if breakage == "no_poses" else "depth") in proc.stderr

@@ -5,7 +5,8 @@ The extension is compiled once with ``torch.utils.cpp_extension.load`` into
 ``VIDEO2SIM_CACHE``); the key hashes the source, the torch version and the CPU's
 instruction-set flags (the build uses ``-march=native``). Later imports only load the
 cached library. Without a working compiler ``load_extension()`` returns None after one
-warning and callers fall back to the reference.
+warning and callers fall back to the reference. ``VIDEO2SIM_SPLAT_CFLAGS`` adds compiler
+flags (part of the cache key).
 """
 
 from __future__ import annotations

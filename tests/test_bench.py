@@ -58,3 +58,6 @@ def test_bench_reports_a_failing_method(tmp_path, tiny_suite):
     proc, res = _bench(tmp_path, tiny_suite, f"{sys.executable} -c 'import sys; sys.exit(3)'", "broken")
     assert proc.returncode == 1
     assert len(res["failures"]) == 2 and res["failures"][0]["returncode"] == 3
+    # a failed scene counts as finding nothing, it does not vanish from the means
+    assert len(res["scenes"]) == 2 and all(p["iou"] == 0.0 and not p["type_ok"] for s in res["scenes"] for p in s["parts"])
+    assert "FAILED" in proc.stdout

@@ -129,6 +129,18 @@ def evaluate_scene(pred_dir: str | Path, capture_dir: str | Path, scene: str | N
             "timing": pred.get("timing", {})}
 
 
+def evaluate_nothing(capture_dir: str | Path, scene: str | None = None) -> dict:
+    """The score of a method that produced no analysis for a scene: every ground-truth part
+    missed (IoU 0, wrong type, no axis)."""
+    gt = load_transforms(capture_dir).ground_truth
+    if gt is None:
+        raise UserError(f"{capture_dir} has no ground_truth.json: eval needs a synthetic capture")
+    rows = [asdict(PartResult(scene or Path(capture_dir).name, gt["category"], int(p["id"]), p["name"],
+                              p["motion_type"], None, None, 0.0, 0.0, False, None, None)) for p in gt["parts"]]
+    return {"scene": scene or Path(capture_dir).name, "category": gt["category"], "parts": rows,
+            "false_positives": 0, "timing": {}}
+
+
 def _mean(xs) -> float | None:
     xs = [x for x in xs if x is not None]
     return float(np.mean(xs)) if xs else None

@@ -13,7 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from video2sim.errors import UserError
-from video2sim.metrics import evaluate_scene, format_table, summarize
+from video2sim.metrics import evaluate_nothing, evaluate_scene, format_table, summarize
 
 SUITE = Path(__file__).with_name("suite.json")
 DEFAULT_METHOD = "video2sim analyze {capture} --out {out}"
@@ -78,12 +78,13 @@ def run_bench(specs: list[dict], out_root: Path, method: str | None, name: str =
             continue
         pred = out_root / "runs" / name / spec["id"]
         rc, dt, log = run_method(method, cap, pred)
-        if rc != 0:
+        if rc != 0:  # scored as finding nothing, and listed as a failure
             failures.append({"scene": spec["id"], "returncode": rc, "log_tail": log})
             tqdm.write(f"{spec['id']}: method failed (exit {rc}): {log.strip().splitlines()[-1] if log.strip() else ''}")
-            continue
-        res = evaluate_scene(pred, cap, scene=spec["id"])
-        res.update(depth=spec["depth"], tags=spec.get("tags", []), method_s=dt, synth_s=ts)
+            res = evaluate_nothing(cap, scene=spec["id"])
+        else:
+            res = evaluate_scene(pred, cap, scene=spec["id"])
+        res.update(depth=spec["depth"], tags=spec.get("tags", []), method_s=dt, synth_s=ts, failed=rc != 0)
         scenes.append(res)
     return {"method": method, "name": name, "scenes": scenes, "failures": failures, "synth_s": synth_s}
 
@@ -102,7 +103,7 @@ def report(result: dict) -> str:
         ae = "-" if m["AE"] is None else f"{m['AE']:.3f}"
         pe = "-" if m["PE"] is None else f"{m['PE']:.3f}"
         lines.append(f"{s['scene']:<30} IOU {m['IOU']:.3f} TA {m['TA']:.2f} AE {ae:>7} PE {pe:>7} FP {m['FP']}"
-                     f"  analysis {s['method_s']:.1f} s")
+                     f"  analysis {s['method_s']:.1f} s" + ("  (FAILED)" if s.get("failed") else ""))
     if scenes:
         for depth in ("exact", "sensor", "mono"):
             sub = [s for s in scenes if s["depth"] == depth]

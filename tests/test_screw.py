@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from video2sim.geometry import rotation_about, screw_transform
+from video2sim.geometry import screw_transform
 from video2sim.metrics import axis_angle_deg, line_distance
 from video2sim.screw import apply, fit_axis_to_transforms, kabsch, motion_type, ransac_rigid, screw_from_transform
 

@@ -4,8 +4,6 @@ initialisation (paper Sec. 4.2-4.3, "Ours (w/o optim)"), written as DESIGN.md's 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,14 +12,21 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from video2sim.atomic import write_atomically
 from video2sim.capture import Capture, write_label_map
 from video2sim.errors import UserError
 from video2sim.flow import make_flow
 from video2sim.geometry import project
 from video2sim.initialise import AxisConfig, PartMotion, init_part
 from video2sim.screw import apply
-from video2sim.segment import (SegConfig, clean_labels, free_space_evidence, group_rigid, hypothesis_labels,
-                               moving_candidates)
+from video2sim.segment import (
+    SegConfig,
+    clean_labels,
+    free_space_evidence,
+    group_rigid,
+    hypothesis_labels,
+    moving_candidates,
+)
 from video2sim.tracks import chain, depth_at, seed_grid
 
 
@@ -167,11 +172,9 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
 
 
 def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None, capture: Path | None = None) -> None:
-    """analysis.json + segmentation/ + init/tracks.npz into ``out`` (atomically: temp dir, then rename)."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    """analysis.json + segmentation/ + init/tracks.npz into ``out``, atomically."""
+
+    def fill(tmp: Path) -> None:
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(res.labels):
             write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
@@ -185,9 +188,5 @@ def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None,
         (tmp / "init").mkdir()
         np.savez_compressed(tmp / "init" / "tracks.npz",
                             **{f"part{k}_{name}": v for k, d in res.tracks.items() for name, v in d.items()})
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    write_atomically(out, fill)

@@ -13,8 +13,6 @@ Conventions every loader follows (checked by tests/test_loaders.py):
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -22,6 +20,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from video2sim.atomic import write_atomically
 from video2sim.capture import write_depth_png
 from video2sim.errors import UserError
 from video2sim.geometry import GL_TO_CV
@@ -136,20 +135,9 @@ class CaptureWriter:
 
 
 def convert_atomically(out_dir: Path, convert: Callable[[Path], None]) -> Path:
-    """Run ``convert(tmp)`` into a temporary sibling of ``out_dir`` and rename it to ``out_dir`` only
-    when it succeeded, so a failed conversion never leaves a complete-looking capture."""
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
-        convert(tmp)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+    """Run ``convert(tmp)`` and rename the result to ``out_dir`` only when it succeeded, so a
+    failed conversion never leaves a complete-looking capture (video2sim.atomic)."""
+    return write_atomically(out_dir, convert)
 
 
 def cv_pose_to_gl_zup(c2w_cv_arkit: np.ndarray) -> np.ndarray:

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +15,7 @@ import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from video2sim.atomic import write_atomically  # noqa: E402
 from video2sim.capture import write_depth_png, write_label_map  # noqa: E402
 from video2sim.errors import UserError  # noqa: E402
 from video2sim.geometry import GL_TO_CV  # noqa: E402
@@ -116,17 +115,7 @@ def synthesize(opts: SynthOptions, out_dir: str | Path, overwrite: bool = False,
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise UserError(f"{out_dir} exists and is not empty: pass --force or choose another --out")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
-        _render_capture(opts, tmp, progress)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+    return write_atomically(out_dir, lambda tmp: _render_capture(opts, tmp, progress))
 
 
 def _render_capture(opts: SynthOptions, out: Path, progress: bool) -> None:

@@ -1,0 +1,45 @@
+"""Motion-type judgement and pruning at iter_judge (paper Sec. 4.4, thresholds Sec. 5.4) and
+the pitch of RT parts (helical vs cylindrical)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def enclosing_radius(points: np.ndarray) -> float:
+    """Radius of (approximately) the smallest sphere enclosing points [M, 3]: Ritter's
+    bounding sphere on the points within the 1st-99th percentile box (outlier-robust)."""
+    lo, hi = np.percentile(points, [1, 99], axis=0)
+    p = points[((points >= lo) & (points <= hi)).all(1)]
+    if len(p) == 0:
+        p = points
+    a = p[0]
+    b = p[np.argmax(np.linalg.norm(p - a, axis=1))]
+    c = p[np.argmax(np.linalg.norm(p - b, axis=1))]
+    centre, r = (b + c) / 2, np.linalg.norm(b - c) / 2
+    for x in p[np.linalg.norm(p - centre, axis=1) > r]:
+        d = np.linalg.norm(x - centre)
+        if d > r:
+            r_new = (r + d) / 2
+            centre = centre + (d - r_new) / d * (x - centre)
+            r = r_new
+    return float(r)
+
+
+def judge(phi: np.ndarray, alpha: np.ndarray, radius: float, phi_min: float, alpha_min_frac: float) -> str | None:
+    """The paper's rule on the total rotation / translation (largest |cumulative| value over
+    frames, joint values phi, alpha [N]): T, R, RT, or None (not a motion part: pruned)."""
+    rot = float(np.abs(phi).max()) >= phi_min
+    slide = float(np.abs(alpha).max()) >= alpha_min_frac * radius
+    return {(True, False): "T", (False, True): "R", (True, True): "RT"}.get((slide, rot))
+
+
+def fit_pitch(phi: np.ndarray, alpha: np.ndarray, rms_frac: float, rms_max: float) -> tuple[float | None, float]:
+    """alpha ~ pitch phi through the origin over frames (phi, alpha [N]). Returns (pitch or None
+    when the fit is poor, i.e. two independent joints, rms residual in metres)."""
+    if float(phi @ phi) < 1e-12:
+        return None, float("inf")
+    p = float(phi @ alpha / (phi @ phi))
+    rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
+    good = rms <= min(rms_max, rms_frac * float(np.abs(alpha).max()))
+    return (p if good else None), rms

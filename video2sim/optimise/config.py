@@ -1,0 +1,78 @@
+"""Every constant of the 2DGS articulated-scene optimisation (paper Sec. 4.4-4.5, 5.4) in
+one dataclass, with the ``paper`` preset (the paper's values) and a ``fast`` preset sized
+for two CPU cores."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+
+@dataclass
+class OptimConfig:
+    # schedule
+    iterations: int = 7500  # paper Sec. 5.4
+    iter_judge: int = 2000  # motion-type judgement and pruning (paper Sec. 5.4)
+    frame_warmup_frac: float = 0.15  # sampled frames grow from [0, 1] to [0, N-1] over this fraction
+    # of the iterations (joint values start at zero: later frames start where earlier ones ended)
+    seed: int = 0
+    # loss weights (paper Sec. 5.4)
+    lambda_rend: float = 500.0
+    lambda_normal: float = 500.0
+    lambda_motion: float = 10.0
+    lambda_dssim: float = 0.2
+    use_rend: bool = True  # ablations (--no-rend-loss etc.)
+    use_normal: bool = True
+    use_motion: bool = True
+    use_axis_init: bool = True  # False: every part starts from a default axis (ablation --no-axis-init)
+    joint_init: str = "zero"  # "zero" (paper Sec. 5.4) or "init" (the initialisation's joint values)
+    # classification (paper Sec. 4.4, 5.4)
+    phi_min: float = 0.05 * math.pi
+    alpha_min_frac: float = 0.1  # x radius of the part's enclosing sphere
+    pitch_rms_frac: float = 0.1  # helical if rms(alpha - pitch phi) <= this x max|alpha| and <= pitch_rms_max
+    pitch_rms_max: float = 0.01  # metres
+    # scene
+    downscale: int = 1  # render at (W / downscale, H / downscale)
+    max_gaussians: int = 200_000
+    init_opacity: float = 0.5
+    scale_factor: float = 1.0  # Gaussian scale = this x pixel footprint
+    sh_degree: int | None = None  # None: plain RGB colours
+    add_later_frames: bool = True  # static surface unseen in frame 0, from later frames
+    later_frame_step: int = 5
+    later_occlusion_margin: float = 0.03  # m: behind frame 0's surface by more = unseen there
+    background: tuple = (0.0, 0.0, 0.0)
+    # learning rates (Adam); positions relative to the scene extent as in 2DGS
+    lr_means: float = 1.6e-4  # x scene extent
+    lr_quats: float = 1e-3
+    lr_scales: float = 5e-3
+    lr_opacity: float = 0.05
+    lr_colors: float = 2.5e-3
+    lr_direction: float = 2e-3
+    lr_point: float = 2e-3  # m
+    lr_dphi: float = 3e-3  # rad
+    lr_dalpha: float = 1.5e-3  # m
+    lr_final_frac: float = 0.1  # learning rates decay exponentially to this fraction
+    # motion loss
+    motion_points: int = 400  # track correspondences per part and iteration
+    # runtime
+    device: str = "cpu"
+    backend: str = "auto"
+    torch_threads: int = 1  # intra-op threads of the (small) torch ops on CPU; the rasteriser has its own
+    log_every: int = 10
+
+    def alpha_min(self, radius: float) -> float:
+        return self.alpha_min_frac * radius
+
+
+def preset(name: str, **overrides) -> OptimConfig:
+    """``paper``: the paper's iterations and thresholds at full resolution. ``fast``: fewer
+    iterations at half resolution for 2 CPU cores (the CPU default)."""
+    if name == "paper":
+        cfg = OptimConfig(sh_degree=3)
+    elif name == "fast":
+        cfg = OptimConfig(iterations=1000, iter_judge=300, downscale=2, later_frame_step=10,
+                          lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,
+                          motion_points=200)
+    else:
+        raise ValueError(f"unknown preset {name!r}: fast or paper")
+    return replace(cfg, **overrides)

@@ -1,0 +1,188 @@
+"""Scene initialisation (paper Sec. 4.3 "Scene's 2D Gaussian Initialization"): one 2D
+Gaussian per frame-0 depth pixel (at the render resolution) of the static region GS^0 and
+of each segmented part GS^k; position = the point, uv-plane normal = the depth normal,
+opacity / colour / scale as in 2DGS (scale = the pixel footprint). Static surface that
+frame 0 does not see (outside its view or hidden behind a part) is added from later
+frames. No densification or pruning of Gaussians happens afterwards."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from video2sim.geometry import backproject, project
+
+
+@dataclass
+class Frame:
+    """One frame at the render resolution."""
+
+    image: np.ndarray  # [h, w, 3] float in [0, 1]
+    depth: np.ndarray  # [h, w] metres, 0 = invalid
+    labels: np.ndarray  # [h, w] int, 0 static, k = part k
+    K: np.ndarray  # [3, 3]
+    c2w: np.ndarray  # [4, 4] OpenCV camera-to-world
+    normal_cam: np.ndarray  # [h, w, 3] depth normals in camera axes, facing the camera (0 = invalid)
+
+
+def resize_frame(image: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np.ndarray, c2w: np.ndarray,
+                 factor: int) -> Frame:
+    """uint8 image [H, W, 3], depth [H, W], labels [H, W] -> Frame at (W/factor, H/factor)."""
+    import cv2
+
+    img = image.astype(np.float32) / 255.0
+    if factor > 1:
+        h, w = depth.shape[0] // factor, depth.shape[1] // factor
+        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        # depth and labels: the pixel nearest the new pixel's centre (no blending across edges)
+        depth = depth[factor // 2::factor, factor // 2::factor][:h, :w]
+        labels = labels[factor // 2::factor, factor // 2::factor][:h, :w]
+        K = K.copy()
+        K[:2] /= factor
+    return Frame(img, depth.astype(np.float32), labels.astype(np.int64), K, c2w, depth_normals(depth, K))
+
+
+def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-axes normals [H, W, 3] of a z-depth map [H, W] by central differences of the
+    back-projected points, facing the camera; zero where a neighbour is invalid or across a
+    depth jump (> 5 % of the depth)."""
+    P = backproject(depth, K)
+    dx = np.zeros_like(P)
+    dy = np.zeros_like(P)
+    dx[:, 1:-1] = P[:, 2:] - P[:, :-2]
+    dy[1:-1] = P[2:] - P[:-2]
+    n = np.cross(dx, dy)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(norm > 1e-12, n / np.maximum(norm, 1e-12), 0.0)
+    flip = (n * P).sum(-1) > 0
+    n[flip] *= -1
+    z = depth
+    ok = z > 0
+    jump = np.zeros_like(ok)
+    for a, b in ((z[:, 2:], z[:, :-2]), (z[2:], z[:-2])):
+        j = (np.abs(a - b) > 0.05 * np.maximum(a, b)) | (a <= 0) | (b <= 0)
+        if a.shape[1] != z.shape[1]:
+            jump[:, 1:-1] |= j
+        else:
+            jump[1:-1] |= j
+    ok &= ~jump
+    ok[0] = ok[-1] = False
+    ok[:, 0] = ok[:, -1] = False
+    return np.where(ok[..., None], n, 0.0).astype(np.float32)
+
+
+def quat_from_normals(n: np.ndarray) -> np.ndarray:
+    """Unit normals [M, 3] -> wxyz quaternions [M, 4] whose rotation maps z to n."""
+    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    x = np.cross(a, n)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(n, x)
+    R = np.stack([x, y, n], axis=2)  # columns
+    return rotmat_to_quat(R)
+
+
+def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
+    """[M, 3, 3] rotations -> wxyz unit quaternions [M, 4]."""
+    from scipy.spatial.transform import Rotation
+
+    xyzw = Rotation.from_matrix(R).as_quat()
+    return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+
+
+@dataclass
+class GaussianScene:
+    """Trainable 2DGS parameters (torch leaves) and each Gaussian's part (0 = GS^0)."""
+
+    means: torch.Tensor  # [N, 3] world, frame-0 state
+    quats: torch.Tensor  # [N, 4] wxyz, frame-0 state
+    log_scales: torch.Tensor  # [N, 2]
+    opacity_logits: torch.Tensor  # [N]
+    colors: torch.Tensor  # [N, 3] rgb, or [N, (d+1)^2, 3] SH
+    part: torch.Tensor  # [N] long
+    sh_degree: int | None = None
+
+    def params(self) -> dict:
+        return {"means": self.means, "quats": self.quats, "scales": self.log_scales,
+                "opacity": self.opacity_logits, "colors": self.colors}
+
+    def save(self, path) -> None:
+        """npz checkpoint: means [N,3], quats [N,4] wxyz, scales [N,2] (metres), opacities [N],
+        colors, part [N] (frame-0 state; the part transforms are in analysis.json)."""
+        np.savez_compressed(
+            path, means=self.means.detach().cpu().numpy(), quats=self.quats.detach().cpu().numpy(),
+            scales=self.log_scales.detach().exp().cpu().numpy(),
+            opacities=torch.sigmoid(self.opacity_logits.detach()).cpu().numpy(),
+            colors=self.colors.detach().cpu().numpy(), part=self.part.cpu().numpy(),
+            sh_degree=-1 if self.sh_degree is None else self.sh_degree)
+
+
+def _gaussians_of(frame: Frame, select: np.ndarray, scale_factor: float):
+    """Pixels ``select`` [h, w] bool with valid depth and normal -> (xyz [M,3], normal [M,3],
+    scale [M], rgb [M,3], labels [M]) in world coordinates."""
+    ok = select & (frame.depth > 0) & (np.abs(frame.normal_cam).sum(-1) > 0)
+    P = backproject(frame.depth, frame.K, frame.c2w)[ok]
+    n = frame.normal_cam[ok] @ frame.c2w[:3, :3].T
+    s = frame.depth[ok] / frame.K[0, 0] * scale_factor
+    return P, n, s, frame.image[ok], frame.labels[ok]
+
+
+def init_scene(frames: list[Frame], num_parts: int, cfg, device="cpu") -> tuple[GaussianScene, dict]:
+    """GS^0..GS^K from frame 0 (+ later frames' unseen static surface). Returns the scene
+    and stats {"frame0": n, "later": n}."""
+    f0 = frames[0]
+    P, n, s, rgb, lab = _gaussians_of(f0, np.ones_like(f0.depth, bool), cfg.scale_factor)
+    lab = np.where(lab <= num_parts, lab, 0)
+    extra = [np.zeros((0, 3))] * 4
+    n_later = 0
+    if cfg.add_later_frames:
+        h, w = f0.depth.shape
+        voxel = float(np.median(s)) * 1.5
+        keys = set(map(tuple, np.floor(P / voxel).astype(np.int64)))
+        adds = []
+        for j in range(cfg.later_frame_step, len(frames), cfg.later_frame_step):
+            Pj, nj, sj, cj, lj = _gaussians_of(frames[j], frames[j].labels == 0, cfg.scale_factor)
+            uv, z = project(Pj, f0.K, f0.c2w)
+            inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            unseen = ~inside
+            px = np.floor(uv[inside]).astype(int)
+            d0 = f0.depth[px[:, 1], px[:, 0]]
+            unseen[np.flatnonzero(inside)] = (d0 <= 0) | (d0 < z[inside] - cfg.later_occlusion_margin)
+            kk = np.floor(Pj / voxel).astype(np.int64)
+            new = np.array([u and (tuple(k) not in keys) for u, k in zip(unseen, kk)], bool)
+            for k in kk[new]:
+                keys.add(tuple(k))
+            adds.append((Pj[new], nj[new], sj[new], cj[new]))
+        if adds:
+            extra = [np.concatenate([a[i] for a in adds]) for i in range(4)]
+            n_later = len(extra[0])
+    P = np.concatenate([P, extra[0]])
+    n = np.concatenate([n, extra[1]])
+    s = np.concatenate([s, extra[2]])
+    rgb = np.concatenate([rgb, extra[3]])
+    lab = np.concatenate([lab, np.zeros(n_later, np.int64)])
+    if len(P) > cfg.max_gaussians:
+        keep = np.random.default_rng(cfg.seed).choice(len(P), cfg.max_gaussians, replace=False)
+        P, n, s, rgb, lab = P[keep], n[keep], s[keep], rgb[keep], lab[keep]
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    q = quat_from_normals(n)
+    t = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    op = float(np.log(cfg.init_opacity / (1 - cfg.init_opacity)))
+    if cfg.sh_degree is None:
+        colors = t(rgb)
+    else:
+        colors = torch.zeros(len(P), (cfg.sh_degree + 1) ** 2, 3, device=device)
+        colors[:, 0] = (t(rgb) - 0.5) / 0.28209479177387814
+    scene = GaussianScene(t(P), t(q), t(np.log(np.c_[s, s])), torch.full((len(P),), op, device=device), colors,
+                          torch.tensor(lab, dtype=torch.long, device=device), cfg.sh_degree)
+    for v in scene.params().values():
+        v.requires_grad_(True)
+    return scene, {"frame0": int(len(P) - n_later), "later": int(n_later)}
+
+
+def load_frames(cap, labels: list[np.ndarray], factor: int) -> list[Frame]:
+    """Every frame of a Capture at 1/factor resolution with the label maps [H, W] as segmentation."""
+    c2w = cap.c2w_cv
+    return [resize_frame(cap.image(i), cap.depth(i), labels[i], cap.K_of(i), c2w[i], factor)
+            for i in range(cap.num_frames)]

@@ -1,0 +1,34 @@
+"""The paper's constraints (Sec. 4.5): rendering, normal and motion losses."""
+
+from __future__ import annotations
+
+import torch
+
+from video2sim.splat import ssim
+
+
+def rend_loss(pred: torch.Tensor, gt: torch.Tensor, lambda_dssim: float = 0.2) -> torch.Tensor:
+    """(1 - l) L1 + l D-SSIM between rendered and true images [H, W, 3] in [0, 1];
+    D-SSIM = 1 - SSIM (2DGS)."""
+    l1 = (pred - gt).abs().mean()
+    d = 1.0 - ssim(pred.permute(2, 0, 1).contiguous(), gt.permute(2, 0, 1).contiguous())
+    return (1 - lambda_dssim) * l1 + lambda_dssim * d
+
+
+def normal_loss(rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """mean over pixels with a target normal of 1 - |n_hat . n|: rendered [H, W, 3] (alpha-weighted
+    normal sum, camera axes), target [H, W, 3] unit depth normals (0 = none)."""
+    valid = target.abs().sum(-1) > 0
+    if not bool(valid.any()):
+        return rendered.sum() * 0.0
+    n = rendered[valid]
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return (1.0 - (n * target[valid]).sum(-1).abs()).mean()
+
+
+def motion_loss(R: torch.Tensor, t: torch.Tensor, PA: torch.Tensor, PB: torch.Tensor) -> torch.Tensor:
+    """||Mat_{A->B} P_A - P_B|| / |P_A| for one part: R [3,3], t [3], corresponding points
+    P_A, P_B [M, 3] (rows valid in both frames)."""
+    if len(PA) == 0:
+        return R.sum() * 0.0
+    return (PA @ R.T + t - PB).norm(dim=-1).mean()

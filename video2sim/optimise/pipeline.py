@@ -1,0 +1,89 @@
+"""The full analysis: initialisation (video2sim.analyze.run_init), then the 2DGS
+optimisation, written as DESIGN.md's analysis folder plus the trained Gaussians."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from video2sim.capture import write_label_map
+from video2sim.optimise.config import OptimConfig
+from video2sim.optimise.gaussians import load_frames
+from video2sim.optimise.train import OptimResult, optimise
+
+
+def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> OptimResult:
+    """Refine an InitResult (parts, labels = segmentation, tracks) on a Capture."""
+    frames = load_frames(cap, init_res.labels, cfg.downscale)
+    return optimise(frames, init_res.parts, init_res.tracks, cfg, progress)
+
+
+def relabel(labels: list[np.ndarray], kept: list[int]) -> list[np.ndarray]:
+    """Init label maps [H, W] -> retained parts renumbered 1.. (pruned parts -> 0, static)."""
+    lut = np.zeros(max([int(lab.max(initial=0)) for lab in labels] + kept + [0]) + 1, np.int64)
+    for new, old in enumerate(kept, start=1):
+        lut[old] = new
+    return [lut[lab] for lab in labels]
+
+
+def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_name: str,
+               timing: dict, capture: Path | None = None) -> None:
+    """analysis.json (+ init block), segmentation/, gaussians.npz, losses.json, init/tracks.npz
+    into ``out`` atomically (temp dir, then rename)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        labels = relabel(init_res.labels, res.kept)
+        (tmp / "segmentation").mkdir()
+        for i, lab in enumerate(labels):
+            write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
+        parts = [pm.as_json(k, int((labels[0] == k).sum())) for k, pm in enumerate(res.parts, start=1)]
+        init_parts = [pm.as_json(k, int((init_res.labels[0] == k).sum())) for k, pm in enumerate(init_res.parts, 1)]
+        doc = {"version": 1, "frame": "world", "units": {"length": "m", "angle": "rad"}, "parts": parts,
+               "init": {"parts": init_parts},
+               "optimise": {"preset": preset_name, "judged": {str(k): v for k, v in res.judged.items()},
+                            "kept_init_ids": res.kept, "stats": res.stats,
+                            "segmentation": "the initialisation's label maps; pruned parts are static, the "
+                                            "retained parts renumbered",
+                            "checkpoint": "gaussians.npz", "config": asdict(cfg)},
+               "timing": {**init_res.timing, **res.timing, **timing}}
+        if capture is not None:
+            doc["capture"] = str(Path(capture).resolve())
+        (tmp / "analysis.json").write_text(json.dumps(doc, indent=1))
+        res.scene.save(tmp / "gaussians.npz")
+        (tmp / "losses.json").write_text(json.dumps(res.history))
+        (tmp / "init").mkdir()
+        np.savez_compressed(tmp / "init" / "tracks.npz",
+                            **{f"part{k}_{name}": v for k, d in init_res.tracks.items() for name, v in d.items()})
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: bool = True, init_cfg=None,
+                 **overrides) -> tuple:
+    """Init + optimisation of a capture folder, written to ``out``. Returns (init_res, result)."""
+    from video2sim.analyze import InitConfig, run_init
+    from video2sim.capture import load_transforms
+    from video2sim.errors import UserError
+    from video2sim.optimise.config import preset
+
+    t0 = time.perf_counter()
+    cfg = preset(preset_name, **overrides)
+    cap = load_transforms(capture)
+    init_res = run_init(cap, init_cfg or InitConfig(), progress=progress)
+    if not init_res.parts:
+        raise UserError("no moving part found: open the part further, or check depth and poses")
+    res = run_optimise(cap, init_res, cfg, progress)
+    write_full(out, init_res, res, cfg, preset_name, {"total_s": time.perf_counter() - t0}, capture)
+    return init_res, res

@@ -1,0 +1,195 @@
+"""The optimisation loop (paper Sec. 4.4-4.5): each iteration samples two states A, B,
+poses every part's Gaussians with its screw motion, renders both states with their
+cameras and minimises lambda_rend L_rend + lambda_normal L_normal + lambda_motion L_motion;
+at iter_judge the parts are classified and the non-moving ones pruned into GS^0."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from video2sim.initialise import PartMotion
+from video2sim.optimise.classify import enclosing_radius, fit_pitch, judge
+from video2sim.optimise.config import OptimConfig
+from video2sim.optimise.gaussians import Frame, GaussianScene, init_scene
+from video2sim.optimise.losses import motion_loss, normal_loss, rend_loss
+from video2sim.optimise.motion import ScrewMotion, posed, relative
+from video2sim.splat import render
+
+
+@dataclass
+class OptimResult:
+    parts: list[PartMotion]  # retained parts, in order of their (new) ids 1..
+    kept: list[int]  # input part id of each retained part
+    scene: GaussianScene  # part ids renumbered to the retained parts (0 = static)
+    history: list[dict] = field(default_factory=list)  # {"iter", "rend", "normal", "motion", "total"}
+    judged: dict = field(default_factory=dict)  # input part id -> type at iter_judge (None: pruned)
+    timing: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+
+def _t(a, device):
+    return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)
+
+
+def _default_axis(frame0: Frame, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """--no-axis-init: the frame-0 camera's x axis through the part's centroid."""
+    return frame0.c2w[:3, 0].copy(), centre
+
+
+def optimise(frames: list[Frame], parts: list[PartMotion], tracks: dict, cfg: OptimConfig,
+             progress: bool = True) -> OptimResult:
+    """frames: N frames at the render resolution (labels = the segmentation, part k = parts[k-1]);
+    tracks: {part id: {"X0": [M,3], "Xt": [M,N,3] NaN = invalid}} correspondences for L_motion."""
+    t_start = time.perf_counter()
+    threads = torch.get_num_threads()
+    if cfg.device == "cpu":
+        torch.set_num_threads(cfg.torch_threads)  # small tensor ops: threads only contend
+    try:
+        return _optimise(frames, parts, tracks, cfg, progress, t_start)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: float) -> OptimResult:
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    dev = torch.device(cfg.device)
+    n = len(frames)
+    scene, stats = init_scene(frames, len(parts), cfg, dev)
+    P0 = scene.means.detach()
+    lo, hi = np.percentile(P0.cpu().numpy(), [2, 98], axis=0)
+    extent = float(np.linalg.norm(hi - lo) / 2)
+    motions: dict[int, ScrewMotion] = {}
+    radius, centre = {}, {}
+    for k, pm in enumerate(parts, start=1):
+        pts = P0[scene.part == k].cpu().numpy()
+        if len(pts) < 10:
+            continue
+        centre[k] = np.median(pts, axis=0)
+        radius[k] = enclosing_radius(pts)
+        d, q = (pm.direction, pm.point) if cfg.use_axis_init else _default_axis(frames[0], centre[k])
+        init_joints = cfg.joint_init == "init" and cfg.use_axis_init
+        motions[k] = ScrewMotion(d, q, n, pm.phi if init_joints else None, pm.alpha if init_joints else None).to(dev)
+        motions[k].project_point(_t(centre[k], dev))
+    p = scene.params()
+    groups = [{"params": [p["means"]], "lr": cfg.lr_means * extent}, {"params": [p["quats"]], "lr": cfg.lr_quats},
+              {"params": [p["scales"]], "lr": cfg.lr_scales}, {"params": [p["opacity"]], "lr": cfg.lr_opacity},
+              {"params": [p["colors"]], "lr": cfg.lr_colors}]
+    for m in motions.values():
+        groups += [{"params": [m.direction], "lr": cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
+                   {"params": [m.dphi], "lr": cfg.lr_dphi}, {"params": [m.dalpha], "lr": cfg.lr_dalpha}]
+    opt = torch.optim.Adam(groups, eps=1e-15)
+    base_lr = [g["lr"] for g in opt.param_groups]
+    gamma = cfg.lr_final_frac ** (1.0 / max(1, cfg.iterations))
+
+    img = [_t(f.image, dev) for f in frames]
+    nrm = [_t(f.normal_cam, dev) for f in frames]
+    view = [_t(np.linalg.inv(f.c2w), dev) for f in frames]
+    Ks = [_t(f.K, dev) for f in frames]
+    h, w = frames[0].depth.shape
+    bg = _t(cfg.background, dev)
+    trk = {}
+    for k in motions:
+        if k in tracks and cfg.use_motion:
+            Xt = np.asarray(tracks[k]["Xt"], np.float64)
+            trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(np.isfinite(Xt).all(-1), device=dev))
+    history, judged = [], {}
+    bar = tqdm(range(cfg.iterations), desc="optimise", disable=not progress, dynamic_ncols=True)
+    t_loop = time.perf_counter()
+    for it in bar:
+        if it == cfg.iter_judge:
+            judged = _judge(scene, motions, radius, cfg)
+        hi_frame = n - 1 if cfg.frame_warmup_frac <= 0 else max(1, min(n - 1, int(round(
+            (n - 1) * (it + 1) / (cfg.frame_warmup_frac * cfg.iterations)))))
+        a, b = rng.choice(hi_frame + 1, 2, replace=False)
+        opacities = torch.sigmoid(scene.opacity_logits)
+        scales = scene.log_scales.exp()
+        l_r = l_n = l_m = torch.zeros((), device=dev)
+        for f in (a, b):
+            if not (cfg.use_rend or cfg.use_normal):
+                break
+            mu, qu = posed(scene.means, scene.quats, scene.part, motions, int(f))
+            out = render(mu, qu, scales, opacities, scene.colors, view[f], Ks[f], w, h, sh_degree=scene.sh_degree,
+                         background=bg, backend=cfg.backend)
+            if cfg.use_rend:
+                l_r = l_r + rend_loss(out["rgb"], img[f], cfg.lambda_dssim) / 2
+            if cfg.use_normal:
+                l_n = l_n + normal_loss(out["normal"], nrm[f]) / 2
+        for k, (Xt, ok) in trk.items():
+            if k not in motions:
+                continue
+            both = (ok[:, a] & ok[:, b]).nonzero().squeeze(1)
+            if len(both) > cfg.motion_points:
+                both = both[torch.randperm(len(both), device=dev)[: cfg.motion_points]]
+            R, t = relative(motions[k], int(a), int(b))
+            l_m = l_m + motion_loss(R, t, Xt[both, a], Xt[both, b])
+        loss = cfg.lambda_rend * l_r + cfg.lambda_normal * l_n + cfg.lambda_motion * l_m
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        for g, lr0 in zip(opt.param_groups, base_lr):
+            g["lr"] = lr0 * gamma ** (it + 1)
+        for k, m in motions.items():
+            m.project_point(_t(centre[k], dev))
+        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
+            rec = {"iter": it, "rend": float(l_r.detach()), "normal": float(l_n.detach()), "motion": float(l_m.detach()), "total": float(loss.detach())}
+            history.append(rec)
+            bar.set_postfix(rend=f"{rec['rend']:.4f}", normal=f"{rec['normal']:.3f}", motion=f"{rec['motion']:.4f}",
+                            parts=len(motions))
+    t_end = time.perf_counter()
+    if cfg.iterations <= cfg.iter_judge:
+        judged = _judge(scene, motions, radius, cfg)
+    result_parts, kept = [], []
+    new_part = torch.zeros_like(scene.part)
+    for k, m in motions.items():
+        pm = _to_part(m, judged[k], radius[k], cfg)
+        result_parts.append(pm)
+        kept.append(k)
+        new_part[scene.part == k] = len(kept)
+    scene.part = new_part
+    its = max(1, cfg.iterations)
+    timing = {"optimise_s": t_end - t_start, "scene_init_s": t_loop - t_start, "iter_s": (t_end - t_loop) / its}
+    stats.update(gaussians=int(len(scene.means)), width=w, height=h, iterations=cfg.iterations)
+    return OptimResult(result_parts, kept, scene, history, judged, timing, stats)
+
+
+def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig) -> dict:
+    """Classify every part; prune non-moving ones into GS^0; T drops rotation, R translation."""
+    out = {}
+    for k in list(motions):
+        m = motions[k]
+        phi, alpha = (v.detach().cpu().numpy() for v in m.joints())
+        mt = judge(phi, alpha, radius[k], cfg.phi_min, cfg.alpha_min_frac)
+        out[k] = mt
+        if mt is None:
+            with torch.no_grad():
+                # the part's Gaussians stay where frame 0 put them, as static surface
+                scene.part[scene.part == k] = 0
+            del motions[k]
+            continue
+        with torch.no_grad():
+            if mt == "T":
+                m.rotates = False
+                m.dphi.zero_()
+                m.dphi.requires_grad_(False)
+            elif mt == "R":
+                m.slides = False
+                m.dalpha.zero_()
+                m.dalpha.requires_grad_(False)
+    return out
+
+
+def _to_part(m: ScrewMotion, mt: str, radius: float, cfg: OptimConfig) -> PartMotion:
+    d = m.unit().detach().cpu().numpy().astype(np.float64)
+    q = m.point.detach().cpu().numpy().astype(np.float64)
+    phi, alpha = (v.detach().cpu().numpy().astype(np.float64) for v in m.joints())
+    main = phi if mt in ("R", "RT") else alpha
+    if main[np.argmax(np.abs(main))] < 0:  # positive joint values for the larger excursion
+        d, phi, alpha = -d, -phi, -alpha
+    pitch = fit_pitch(phi, alpha, cfg.pitch_rms_frac, cfg.pitch_rms_max)[0] if mt == "RT" else None
+    return PartMotion(mt, d, q, phi, alpha, pitch, radius)

@@ -13,7 +13,7 @@ class OptimConfig:
     # schedule
     iterations: int = 7500  # paper Sec. 5.4
     iter_judge: int = 2000  # motion-type judgement and pruning (paper Sec. 5.4)
-    frame_warmup_frac: float = 0.15  # sampled frames grow from [0, 1] to [0, N-1] over this fraction
+    frame_warmup_frac: float = 0.3  # sampled frames grow from [0, 1] to [0, N-1] over this fraction
     # of the iterations (joint values start at zero: later frames start where earlier ones ended)
     seed: int = 0
     # loss weights (paper Sec. 5.4)

@@ -1,0 +1,123 @@
+"""2DGS articulated-scene optimisation (video2sim.optimise) on tiny synthetic scenes with
+ground-truth initial states (true masks as segmentation, true axes perturbed by a known
+angle, true-motion track correspondences), so the tests do not depend on the init."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from video2sim.capture import load_transforms
+from video2sim.geometry import screw_transform
+from video2sim.metrics import axis_angle_deg
+from video2sim.optimise import optimise, preset
+from video2sim.optimise.classify import enclosing_radius, fit_pitch, judge
+from video2sim.optimise.gaussians import depth_normals, load_frames, quat_from_normals
+from video2sim.optimise.motion import ScrewMotion, posed
+from video2sim.optimise.testing import gt_state
+
+TINY = dict(frames=16, width=128, height=96, depth="exact")
+
+
+def _run(cap_dir, perturb_deg=10.0, box=None, **cfg_kw):
+    cap = load_transforms(cap_dir)
+    parts, labels, tracks, gt = gt_state(cap, perturb_deg, 0.02, seed=1, extra_static_box=box)
+    cfg = preset("fast", downscale=1, **cfg_kw)
+    res = optimise(load_frames(cap, labels, 1), parts, tracks, cfg, progress=False)
+    return parts, res, {p["id"]: p for p in gt}
+
+
+def test_screw_motion_matches_geometry():
+    """Mat_A (cumulative steps) equals geometry.screw_transform; rotations compose on quats."""
+    d, q = np.array([0.3, -0.2, 0.9]), np.array([0.1, 0.5, -0.2])
+    m = ScrewMotion(d, q, 4)
+    with torch.no_grad():
+        m.dphi.copy_(torch.tensor([0.1, 0.2, -0.05]))
+        m.dalpha.copy_(torch.tensor([0.01, 0.0, 0.03]))
+    R, t, quat = m.transform(3)
+    T = screw_transform(d, q, 0.25, 0.04)
+    assert np.allclose(R.detach().numpy(), T[:3, :3], atol=1e-5)
+    assert np.allclose(t.detach().numpy(), T[:3, 3], atol=1e-5)
+    from video2sim.splat import quat_to_rotmat
+
+    q0 = torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.8, 0.2, 0.1, -0.3]])
+    q0 = q0 / q0.norm(dim=1, keepdim=True)
+    mu, qu = posed(torch.zeros(2, 3), q0, torch.tensor([1, 1]), {1: m}, 3)
+    assert np.allclose(quat_to_rotmat(qu).detach().numpy(), T[:3, :3] @ quat_to_rotmat(q0).numpy(), atol=1e-5)
+    assert np.allclose(mu.detach().numpy(), np.tile(T[:3, 3], (2, 1)), atol=1e-5)
+
+
+def test_classify_rule_and_pitch():
+    phi = np.linspace(0, 1.0, 10)
+    assert judge(phi, 0 * phi, 0.3, 0.05 * np.pi, 0.1) == "R"
+    assert judge(0 * phi, 0.1 * phi, 0.3, 0.05 * np.pi, 0.1) == "T"
+    assert judge(phi, 0.1 * phi, 0.3, 0.05 * np.pi, 0.1) == "RT"
+    assert judge(0.1 * phi, 0.01 * phi, 0.3, 0.05 * np.pi, 0.1) is None  # 0.1 rad < 0.157, 1 cm < 3 cm
+    p, rms = fit_pitch(phi, 0.06 * phi, 0.1, 0.01)
+    assert p == pytest.approx(0.06, abs=1e-9) and rms < 1e-9
+    alpha = np.r_[np.zeros(5), np.linspace(0, 0.2, 5)]  # turns first, then slides: cylindrical
+    assert fit_pitch(phi, alpha, 0.1, 0.01)[0] is None
+    # enclosing sphere of points on a 0.3 m sphere (plus one far outlier, trimmed): 0.3 m
+    x = np.random.default_rng(0).normal(size=(2000, 3))
+    x = 0.3 * x / np.linalg.norm(x, axis=1, keepdims=True) + np.array([1.0, 2.0, 0.5])
+    x[0] = [9.0, 9.0, 9.0]
+    assert enclosing_radius(x) == pytest.approx(0.3, rel=0.05)
+
+
+def test_depth_normals_and_quats():
+    """A tilted plane's depth normals are its normal; the Gaussian's z axis is that normal."""
+    K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
+    n_true = np.array([0.3, -0.2, -1.0])
+    n_true /= np.linalg.norm(n_true)
+    v, u = np.mgrid[0:48, 0:64] + 0.5
+    ray = np.stack([(u - 32) / 100, (v - 24) / 100, np.ones_like(u)], -1)
+    depth = (-1.0 / (ray @ n_true))  # plane n . x = -1... z-depth along each ray
+    depth = depth.astype(np.float32)
+    n = depth_normals(depth, K)
+    inner = n[2:-2, 2:-2].reshape(-1, 3)
+    assert np.abs(inner @ n_true).min() > 0.999
+    from video2sim.splat import quat_to_rotmat
+
+    R = quat_to_rotmat(torch.tensor(quat_from_normals(inner[:5].astype(np.float64)))).numpy()
+    assert np.allclose(R[:, :, 2], inner[:5], atol=1e-5)
+
+
+def test_perturbed_axis_recovered_with_rend_loss_only(synth_capture):
+    """Cabinet (door R + drawer T), axes tilted 10 deg and moved 2 cm: L_rend alone brings
+    the door's axis back under 1 deg; the drawer's slide direction (weaker photometric
+    signal: a 3 deg tilt moves the 0.2 m slide's end by 1 cm) under 3.5 deg. Joint values start from the truth here (photometric alignment
+    alone cannot bridge a 0.27 rad inter-frame step from zero; see the next test)."""
+    parts, res, gt = _run(synth_capture("cabinet", **TINY), iterations=700, iter_judge=200, use_normal=False,
+                          use_motion=False, joint_init="init")
+    assert res.kept == [1, 2]
+    for k, pm in zip(res.kept, res.parts):
+        assert axis_angle_deg(parts[k - 1].direction, gt[k]["axis_direction"]) == pytest.approx(10.0, abs=1e-6)
+        assert axis_angle_deg(pm.direction, gt[k]["axis_direction"]) < (1.0 if k == 1 else 3.5), (k, pm.direction)
+        assert pm.motion_type == gt[k]["motion_type"]
+
+
+def test_zero_joints_prune_static_part_and_classify(synth_capture):
+    """Full losses from zero joint values (paper Sec. 5.4) and a mis-segmented static box:
+    door R, drawer T, the box pruned; the door's axis back under 1.5 deg, the drawer's
+    slide direction under 3 deg (from 10; see the previous test); the door's final angle
+    within 0.1 rad of the truth."""
+    _, res, gt = _run(synth_capture("cabinet", **TINY), box=(4, 4, 24, 20), iterations=600, iter_judge=200)
+    assert res.judged[3] is None and 3 not in res.kept
+    assert res.kept == [1, 2]
+    assert [pm.motion_type for pm in res.parts] == ["R", "T"]
+    assert int((res.scene.part == 0).sum()) > 0 and set(res.scene.part.unique().tolist()) == {0, 1, 2}
+    for k, pm in zip(res.kept, res.parts):
+        assert axis_angle_deg(pm.direction, gt[k]["axis_direction"]) < (1.5 if k == 1 else 3.0)
+    door = res.parts[0]
+    sign = np.sign(door.direction @ np.asarray(gt[1]["axis_direction"]))
+    assert abs(sign * door.phi[-1] - gt[1]["rotation"][-1]) < 0.1
+
+
+def test_liftchair_is_helical_rt(synth_capture):
+    """Lift chair (turns and rises, coupled): RT with the true pitch within 15 %."""
+    _, res, gt = _run(synth_capture("liftchair", **TINY), iterations=500, iter_judge=250)
+    (pm,) = res.parts
+    assert pm.motion_type == "RT"
+    assert pm.pitch is not None and pm.pitch == pytest.approx(gt[1]["pitch"], rel=0.15)
+    assert axis_angle_deg(pm.direction, gt[1]["axis_direction"]) < 3.0

@@ -33,6 +33,7 @@ from video2sim.tracks import chain, depth_at, seed_grid
 @dataclass
 class InitConfig:
     track_stride: int = 2
+    align_depth: bool = True  # re-align each frame's depth to the others (video2sim/depth_align.py)
     seg: SegConfig = field(default_factory=SegConfig)
     axis: AxisConfig = field(default_factory=AxisConfig)
     flow_model: str | None = None
@@ -91,6 +92,10 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
         if (d > 0).mean() < 0.05:
             raise UserError(f"frame {i} has almost no valid depth ({(d > 0).mean():.1%}): check the depth files")
     c2w = cap.c2w_cv
+    if cfg.align_depth:  # per-frame scale/shift drift (monocular-like depth) breaks every threshold
+        from video2sim.depth_align import align_depths
+
+        depths, _ = align_depths(depths, cap.K, c2w)
     flow = make_flow(cfg.flow_model)
     fw, bw = [], []
     for i in _progress(range(n - 1), "optical flow", progress):

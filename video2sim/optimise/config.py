@@ -70,7 +70,7 @@ def preset(name: str, **overrides) -> OptimConfig:
     if name == "paper":
         cfg = OptimConfig(sh_degree=3)
     elif name == "fast":
-        cfg = OptimConfig(iterations=1000, iter_judge=300, downscale=2, later_frame_step=10,
+        cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,
                           motion_points=200)
     else:

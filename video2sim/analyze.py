@@ -45,6 +45,7 @@ class InitResult:
     labels: list[np.ndarray]  # [N] label maps [H, W], 0 static, k = parts[k-1]
     timing: dict
     tracks: dict  # per part id: X0 [M, 3], Xt [M, N, 3] (NaN = invalid) correspondences
+    preprocess: dict = field(default_factory=dict)  # e.g. the depth re-alignment summary
 
 
 def _same_motion(a: PartMotion, b: PartMotion, max_deg: float = 5.0, max_dist: float = 0.03,
@@ -92,10 +93,11 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
         if (d > 0).mean() < 0.05:
             raise UserError(f"frame {i} has almost no valid depth ({(d > 0).mean():.1%}): check the depth files")
     c2w = cap.c2w_cv
+    align = {"applied": False}
     if cfg.align_depth:  # per-frame scale/shift drift (monocular-like depth) breaks every threshold
-        from video2sim.depth_align import align_depths
+        from video2sim.depth_align import align_if_drifting
 
-        depths, _ = align_depths(depths, cap.K, c2w)
+        depths, align = align_if_drifting(depths, cap.K, c2w)
     flow = make_flow(cfg.flow_model)
     fw, bw = [], []
     for i in _progress(range(n - 1), "optical flow", progress):
@@ -173,7 +175,7 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
     track_out = {k: {"X0": tr.xyz[g.tracks, 0], "Xt": tr.xyz[g.tracks]} for k, g in enumerate(kept, start=1)}
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
               "total_s": t_seg - t0}
-    return InitResult(motions, labels, timing, track_out)
+    return InitResult(motions, labels, timing, track_out, {"depth_alignment": align})
 
 
 def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None, capture: Path | None = None) -> None:
@@ -187,6 +189,8 @@ def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None,
         timing = {**res.timing, **(extra_timing or {})}
         doc = {"version": 1, "frame": "world", "units": {"length": "m", "angle": "rad"}, "parts": parts,
                "init": {"parts": parts}, "timing": timing}
+        if res.preprocess:
+            doc["preprocess"] = res.preprocess
         if capture is not None:  # read by `video2sim export` to find the frames again
             doc["capture"] = str(Path(capture).resolve())
         (tmp / "analysis.json").write_text(json.dumps(doc, indent=1))

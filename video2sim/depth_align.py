@@ -107,3 +107,17 @@ def align_depths(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, round
             if obs_all:
                 apply(i, *fit_scale_shift(np.concatenate(obs_all), np.concatenate(ref_all)))
     return [d.astype(np.float32) for d in out], params
+
+
+def align_if_drifting(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, min_mean: float = 0.007,
+                      max_change: float = 0.08) -> tuple[list[np.ndarray], dict]:
+    """Apply :func:`align_depths` only when its corrections look like monocular drift: on average
+    at least ``min_mean`` of the median depth (sensor depth needs none) and nowhere more than
+    ``max_change`` (larger ones mean large moving parts pulled the fit, not drift). Returns the
+    depths to use and a summary {"applied", "mean_change", "max_change"}."""
+    aligned, params = align_depths(depths, K, c2w)
+    med = np.array([1.0 / np.median(d[d > 0]) if (d > 0).any() else 1.0 for d in depths])
+    change = np.abs((params[:, 0] * med + params[:, 1]) / med - 1.0)
+    ok = change.mean() >= min_mean and change.max() <= max_change
+    info = {"applied": bool(ok), "mean_change": float(change.mean()), "max_change": float(change.max())}
+    return (aligned if ok else depths), info

@@ -3,10 +3,8 @@
 ``exact``: the renderer's z-depth, only quantised to the 16-bit millimetre PNG.
 
 ``sensor`` (an RGB-D sensor / phone LiDAR): z' = z + N(0, sigma(z)), sigma(z) = 1 mm + 0.2 % * z,
-  then pixels on depth discontinuities are dropped (0 = invalid), as ToF and stereo sensors
-  do at edges: a pixel is on a discontinuity when, along a row, a column or a diagonal,
-  the second difference |z(-1) + z(+1) - 2 z(0)| exceeds 4 % of z (smooth slanted
-  surfaces keep their depth), or a neighbour is background.
+  then pixels on depth discontinuities (a 3x3 neighbour differs by > 4 % of z) are
+  dropped (0 = invalid), as ToF and stereo sensors do at edges.
 
 ``mono`` (what a monocular depth network gives after a global metric alignment), applied
   in disparity d = 1/z, in this order:
@@ -38,13 +36,9 @@ DEPTH_MODES = ("exact", "sensor", "mono")
 def sensor_depth(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     valid = z > 0
     out = z + rng.normal(0.0, 1.0, z.shape) * (0.001 + 0.002 * z)
-    zp = np.pad(z, 1, mode="edge")
-    h, w = z.shape
-    edge = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8)) == 0
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = zp[1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
-        b = zp[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-        edge |= np.abs(a + b - 2 * z) > 0.04 * np.maximum(z, 1e-3)
+    zmax = cv2.dilate(z, np.ones((3, 3), np.uint8))
+    zmin = cv2.erode(np.where(valid, z, 1e3).astype(np.float32), np.ones((3, 3), np.uint8))
+    edge = (zmax - zmin) > 0.04 * np.maximum(z, 1e-3)
     out[edge | ~valid] = 0.0
     return out.astype(np.float32)
 

@@ -4,14 +4,13 @@ optimisation, written as DESIGN.md's analysis folder plus the trained Gaussians.
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from video2sim.atomic import write_atomically
 from video2sim.capture import write_label_map
 from video2sim.optimise.config import OptimConfig
 from video2sim.optimise.gaussians import load_frames
@@ -37,9 +36,8 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
     """analysis.json (+ init block), segmentation/, gaussians.npz, losses.json, init/tracks.npz
     into ``out`` atomically (temp dir, then rename)."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+
+    def fill(tmp: Path) -> None:
         labels = relabel(init_res.labels, res.kept)
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):
@@ -54,6 +52,8 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                                             "retained parts renumbered",
                             "checkpoint": "gaussians.npz", "config": asdict(cfg)},
                "timing": {**init_res.timing, **res.timing, **timing}}
+        if getattr(init_res, "preprocess", None):
+            doc["preprocess"] = init_res.preprocess
         if capture is not None:
             doc["capture"] = str(Path(capture).resolve())
         (tmp / "analysis.json").write_text(json.dumps(doc, indent=1))
@@ -62,12 +62,8 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
         (tmp / "init").mkdir()
         np.savez_compressed(tmp / "init" / "tracks.npz",
                             **{f"part{k}_{name}": v for k, d in init_res.tracks.items() for name, v in d.items()})
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    write_atomically(out, fill)
 
 
 def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: bool = True, init_cfg=None,

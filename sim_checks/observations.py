@@ -9,7 +9,6 @@ Joint values come from ``analysis.json`` with ``--analysis`` (masks from its
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -18,7 +17,7 @@ import numpy as np
 
 from video2sim.articulation import PartMotion, load_analysis_parts, load_ground_truth_parts
 from video2sim.capture import Capture, load_transforms, read_label_map
-from video2sim.errors import UserError
+from video2sim.errors import UserError, read_json
 
 
 @dataclass
@@ -50,10 +49,7 @@ def load_asset(asset_dir: str | Path) -> AssetInfo:
     meta_p = root / "asset.json"
     if not meta_p.exists():
         raise UserError(f"{root} has no asset.json (link -> part mapping): re-export it with `video2sim export`")
-    try:
-        meta = json.loads(meta_p.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{meta_p} is not valid JSON ({exc.msg}): re-export the asset with `video2sim export`")
+    meta = read_json(meta_p, "re-export the asset with `video2sim export`")
     links = {lk["name"]: {"role": lk.get("role"), "part_id": lk.get("part_id")} for lk in meta.get("links", [])
              if "name" in lk}
     if not links:

@@ -24,7 +24,6 @@ the world's; the base link's frame is the world frame.
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from video2sim.errors import UserError
+from video2sim.errors import UserError, read_json
 from video2sim.geometry import rotation_about, screw_transform
 
 if TYPE_CHECKING:  # imported lazily at run time (heavy)
@@ -392,10 +391,7 @@ def load_ground_truth_parts(capture_dir: str | Path) -> tuple[list[PartMotion], 
     p = Path(capture_dir) / "ground_truth.json"
     if not p.exists():
         raise UserError(f"{capture_dir} has no ground_truth.json: --from-ground-truth needs a `video2sim synth` capture")
-    try:
-        gt = json.loads(p.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{p} is not valid JSON ({exc.msg}): regenerate it with video2sim synth")
+    gt = read_json(p, "regenerate it with video2sim synth")
     n = gt.get("num_frames")
     parts = [_parse_part(q, n, str(p)) for q in gt.get("parts", [])]
     if not parts:
@@ -409,10 +405,7 @@ def load_analysis_parts(analysis_dir: str | Path) -> tuple[list[PartMotion], dic
     p = analysis_dir / "analysis.json"
     if not p.exists():
         raise UserError(f"{analysis_dir} has no analysis.json: run `video2sim analyze CAPTURE --out {analysis_dir}` first")
-    try:
-        an = json.loads(p.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{p} is not valid JSON ({exc.msg}): rerun video2sim analyze")
+    an = read_json(p, "rerun video2sim analyze")
     if an.get("version") != 1:
         raise UserError(f"{p} has version {an.get('version')!r}, expected 1: rerun video2sim analyze")
     parts = [_parse_part(q, None, str(p)) for q in an.get("parts", [])]

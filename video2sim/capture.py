@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from video2sim.errors import UserError
+from video2sim.errors import UserError, read_json
 from video2sim.geometry import gl_to_cv, intrinsic_matrix
 
 
@@ -103,10 +103,7 @@ def load_transforms(root: str | Path) -> Capture:
         raise UserError(f"{root} is not a folder: pass a capture folder that holds transforms.json")
     if not tf.exists():
         raise UserError(f"{root} has no transforms.json: pass a capture folder (see DESIGN.md 'Capture')")
-    try:
-        meta = json.loads(tf.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{tf} is not valid JSON ({exc.msg} at line {exc.lineno}): fix or regenerate it")
+    meta = read_json(tf, "fix or regenerate it")
     frames = meta.get("frames") or []
     intr_keys = ("fl_x", "fl_y", "cx", "cy", "w", "h")
     # a key missing at the top level is fine when every frame gives it (nerfstudio per-frame intrinsics)

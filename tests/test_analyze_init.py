@@ -63,3 +63,26 @@ def test_missing_poses_or_depth_is_a_clear_error(synth_capture, tmp_path, breaka
     proc = _analyze(cap, tmp_path / "pred")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert ("poses" if breakage == "no_poses" else "depth") in proc.stderr
+
+
+def test_analyze_reads_a_record3d_export(synth_capture, tmp_path):
+    """Any supported input goes through the loaders: a .r3d written from the synthetic door
+    (the loader tests' writer) is converted beside --out and analysed like the original."""
+    from test_loaders import H, W, _write_r3d
+
+    from video2sim.capture import load_transforms
+
+    src = synth_capture("door", frames=30, width=W, height=H, depth="sensor", seed=5)
+    r3d = _write_r3d(load_transforms(src), tmp_path / "door.r3d", nan_block=False)
+    proc = _analyze(r3d, tmp_path / "pred")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "pred" / "analysis.json").read_text())
+    assert len(doc["parts"]) == 1 and doc["parts"][0]["motion_type"] == "R"
+    assert (tmp_path / ".video2sim_inputs").is_dir() and "record3d-" in doc["capture"]
+    # the loader maps ARKit's y-up world back to z-up, so the synthetic ground truth applies
+    from video2sim.metrics import axis_angle_deg, line_distance
+
+    gt = json.loads((src / "ground_truth.json").read_text())["parts"][0]
+    part = doc["parts"][0]
+    assert axis_angle_deg(part["axis_direction"], gt["axis_direction"]) < 3.0
+    assert line_distance(part["axis_point"], part["axis_direction"], gt["axis_point"], gt["axis_direction"]) < 0.03

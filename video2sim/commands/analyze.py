@@ -9,7 +9,8 @@ from pathlib import Path
 
 def register(sub) -> None:
     p = sub.add_parser("analyze", help="find the moving parts and their joints in a capture")
-    p.add_argument("capture", help="capture folder (transforms.json)")
+    p.add_argument("capture", help="input: a transforms.json capture folder, a Stray Scanner or Polycam folder, a "
+                                   "Record3D .r3d, a video file or an image folder (converted next to --out)")
     p.add_argument("--out", required=True, help="output folder (analysis.json, segmentation/, gaussians.npz)")
     p.add_argument("--init-only", action="store_true", help="stop after the axis initialisation (no 2DGS optimisation)")
     p.add_argument("--preset", choices=("fast", "paper"), default=None,
@@ -22,21 +23,36 @@ def register(sub) -> None:
     p.add_argument("--no-motion-loss", action="store_true", help="ablation: drop the motion loss")
     p.add_argument("--flow-model", help="optional RAFT-style ONNX flow model (default: OpenCV DIS)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    g = p.add_argument_group("video / image-folder inputs (see video2sim/loaders/video.py)")
+    g.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (pixel centres at +0.5)")
+    g.add_argument("--fov", type=float, help="horizontal field of view in degrees, instead of --intrinsics")
+    g.add_argument("--depth-model", help="ONNX depth model (Depth-Anything-V2 style) for inputs without depth")
+    g.add_argument("--depth-kind", choices=("disparity", "metric"), help="what the depth model outputs")
+    p.add_argument("--max-frames", type=int, help="use at most this many frames of a converted input")
     p.set_defaults(func=run)
+
+
+def _open_input(args):
+    """Any supported input -> a Capture (converted inputs are cached beside --out)."""
+    from video2sim.loaders import open_capture
+
+    opts = {k: getattr(args, k) for k in ("intrinsics", "fov", "depth_model", "depth_kind", "max_frames")
+            if getattr(args, k) is not None}
+    work = Path(args.out).resolve().parent / ".video2sim_inputs"
+    return open_capture(args.capture, work_dir=work, **opts)
 
 
 def run(args) -> int:
     from video2sim.analyze import InitConfig, run_init, write_analysis
-    from video2sim.capture import load_transforms
     from video2sim.errors import UserError
 
     t0 = time.perf_counter()
+    cap = _open_input(args)
     if args.init_only:
-        cap = load_transforms(args.capture)
         res = run_init(cap, InitConfig(flow_model=args.flow_model), progress=not args.quiet)
         if not res.parts:
             raise UserError("no moving part found: open the part further, or check depth and poses")
-        write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0}, capture=Path(args.capture))
+        write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0}, capture=cap.root)
         parts = res.parts
     else:
         from video2sim.optimise.pipeline import analyze_full
@@ -54,7 +70,7 @@ def run(args) -> int:
                 raise UserError("--iterations must be at least 1")
             overrides["iterations"] = args.iterations
         name = args.preset or ("paper" if args.device == "cuda" else "fast")
-        _, res = analyze_full(Path(args.capture), Path(args.out), name, not args.quiet,
+        _, res = analyze_full(cap.root, Path(args.out), name, not args.quiet,
                               InitConfig(flow_model=args.flow_model), **overrides)
         parts = res.parts
         if not parts:

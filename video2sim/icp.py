@@ -1,12 +1,11 @@
-"""Registration of a part's frame-0 points onto a later frame's depth along a known screw
-axis (1 DOF for R / T, 2 for RT): point-to-plane Gauss-Newton with nearest neighbours.
-It follows a part after its flow tracks die and refines the track-based joint values; an
-axis-constrained fit does not slide along a flat door the way free 6-DOF ICP does."""
+"""Depth-based registration of a part's frame-0 points along its screw axis: an exhaustive
+joint-value search (1 DOF for R / T, 2 for RT) that follows a part after its flow tracks die,
+and a point-to-plane refinement of the axis over every frame. Constrained to the axis, the
+fits do not slide along a flat door the way free 6-DOF ICP does."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from video2sim.geometry import backproject, project, screw_transform
 from video2sim.screw import apply
@@ -35,56 +34,6 @@ def frame_cloud(depth: np.ndarray, K: np.ndarray, c2w: np.ndarray) -> tuple[np.n
     return P, N, v
 
 
-def register_joint(src: np.ndarray, direction, point, kind: str, x0: np.ndarray, cloud, K, c2w,
-                   max_dist: float = 0.03, iters: int = 12, margin_px: int = 10) -> tuple[np.ndarray, float]:
-    """Joint values x = [phi] (R), [alpha] (T) or [phi, alpha] (RT) that carry src [P, 3]
-    (frame 0) onto the frame's surface ``cloud`` = frame_cloud(...). Returns (x, inlier fraction)."""
-    P, N, valid = cloud
-    h, w = valid.shape
-    x = np.array(x0, float)
-
-    def T_of(xv):
-        phi = xv[0] if kind in ("R", "RT") else 0.0
-        alpha = xv[-1] if kind in ("T", "RT") else 0.0
-        return screw_transform(direction, point, phi, alpha)
-
-    uv, z = project(apply(T_of(x), src), K, c2w)
-    ok = (z > 0) & (uv[:, 0] >= -margin_px) & (uv[:, 0] < w + margin_px) & (uv[:, 1] >= -margin_px) & (uv[:, 1] < h + margin_px)
-    if ok.sum() < 10:
-        return x, 0.0
-    x0p, y0p = np.clip(np.floor(uv[ok].min(0)).astype(int) - margin_px, 0, None)
-    x1p, y1p = np.ceil(uv[ok].max(0)).astype(int) + margin_px
-    sub = np.zeros_like(valid)
-    sub[y0p:y1p, x0p:x1p] = True
-    sub &= valid
-    tgt, nrm = P[sub], N[sub]
-    if len(tgt) < 20:
-        return x, 0.0
-    tree = cKDTree(tgt)
-    frac = 0.0
-    eps = 1e-4
-    for it in range(iters):
-        Q = apply(T_of(x), src)
-        dist, j = tree.query(Q, distance_upper_bound=max_dist)
-        m = np.isfinite(dist)
-        frac = float(m.mean())
-        if m.sum() < 10:
-            return x, frac
-        r = np.einsum("ij,ij->i", Q[m] - tgt[j[m]], nrm[j[m]])
-        J = np.zeros((m.sum(), len(x)))
-        for k in range(len(x)):
-            dx = np.zeros_like(x)
-            dx[k] = eps
-            Qk = apply(T_of(x + dx), src[m])
-            J[:, k] = (np.einsum("ij,ij->i", Qk - tgt[j[m]], nrm[j[m]]) - r) / eps
-        wgt = 1.0 / np.maximum(1.0, np.abs(r) / 0.005)  # Huber-like
-        step = np.linalg.lstsq(J * wgt[:, None], -r * wgt, rcond=None)[0]
-        x = x + step
-        if np.abs(step).max() < 1e-5:
-            break
-    return x, frac
-
-
 def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
     """Projective association: transformed points Q [P, 3] with normals nQ [P, 3] -> the
     frame's surface point and normal at their pixel, kept where visible, front-facing and
@@ -109,16 +58,15 @@ def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
 
 
 def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
-                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03, per_frame: bool = True):
-    """Refine one screw axis and all per-frame joint values against every frame's depth
-    (point-to-plane, projective association, Huber weights), alternating per-frame joint
-    updates with axis updates. src [P, 3] / src_n [P, 3]: the part at frame 0.
-    Returns (direction, point, phi [N], alpha [N])."""
+                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03):
+    """Refine one screw axis, joint values phi / alpha [N] held fixed, against every frame's
+    depth where the part has moved (point-to-plane, projective association, Huber weights;
+    Gauss-Newton steps on 2 direction + 2 position parameters, direction only for T).
+    src [P, 3] / src_n [P, 3]: the part at frame 0. Returns (direction [3], point [3])."""
     d = np.asarray(direction, float) / np.linalg.norm(direction)
     q = np.asarray(point, float).copy()
-    phi, alpha = phi.copy(), alpha.copy()
     n = len(phi)
-    use_phi, use_alpha = kind in ("R", "RT"), kind in ("T", "RT")
+    use_phi = kind in ("R", "RT")
     a = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
 
     def residuals(dv, qv, t, ph, al, assoc=None):
@@ -132,31 +80,6 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
 
     eps = 1e-5
     for _ in range(rounds):
-        # per-frame joint values, axis fixed
-        for t in range(1, n) if per_frame else ():
-            x = np.array([v for v, u in ((phi[t], use_phi), (alpha[t], use_alpha)) if u])
-            for _ in range(4):
-                r, assoc = residuals(d, q, t, phi[t], alpha[t])
-                if len(r) < 10:
-                    break
-                J = []
-                for k in range(len(x)):
-                    xp = x.copy()
-                    xp[k] += eps
-                    ph = xp[0] if use_phi else 0.0
-                    al = xp[-1] if use_alpha else 0.0
-                    J.append((residuals(d, q, t, ph, al, assoc)[0] - r) / eps)
-                J = np.stack(J, 1)
-                wgt = 1.0 / np.maximum(1.0, np.abs(r) / 0.005)
-                step = np.linalg.lstsq(J * wgt[:, None], -r * wgt, rcond=None)[0]
-                x = x + step
-                if use_phi:
-                    phi[t] = x[0]
-                if use_alpha:
-                    alpha[t] = x[-1]
-                if np.abs(step).max() < 1e-5:
-                    break
-        # axis (2 direction + 2 position parameters), joint values fixed
         e1 = np.cross(d, a)
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(d, e1)
@@ -184,7 +107,7 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
         p = np.zeros(4)
         p[:nparam] = step
         d, q = axis_of(p)
-    return d, q, phi, alpha
+    return d, q
 
 
 def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, x_prev, depth: np.ndarray, K, c2w,

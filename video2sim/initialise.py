@@ -146,7 +146,7 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
                 phi[t] = x[0]
             if mt in ("T", "RT"):
                 alpha[t] = x[-1]
-        d, q, phi, alpha = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w, per_frame=False)
+        d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
     # orient: positive joint values for the opening direction (the larger excursion)
     main = phi if mt in ("R", "RT") else alpha
     if main[np.argmax(np.abs(main))] < 0:

@@ -1,16 +1,14 @@
 """Rigid registration and screw (Chasles) decomposition for motion-axis initialisation
 (paper Sec. 4.3): Kabsch, RANSAC on correspondences, screw axis from (R, t), the
-theta_min rule, and a joint fit of one screw axis to a whole point-track sequence."""
+theta_min rule, and one screw axis fitted in closed form to a sequence of per-frame transforms."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from video2sim.geometry import screw_transform
 
 
 def kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -96,64 +94,6 @@ def motion_type(max_angle: float, max_slide: float, radius: float, phi_min: floa
     if lin:
         return "T"
     return None
-
-
-def _perp_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(d, a)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(d, e1)
-
-
-def fit_screw_sequence(X0: np.ndarray, Xt: np.ndarray, valid: np.ndarray, init: Screw, kind: str,
-                       phi0: np.ndarray, alpha0: np.ndarray, scale: np.ndarray | None = None):
-    """Fit one axis and per-frame joint values to tracks: X_t,i ~ S(axis, phi_t, alpha_t) X_0,i.
-
-    X0 [M, 3], Xt [M, N, 3] (NaN where invalid), valid [M, N]; kind R (alpha = 0), T (phi = 0,
-    axis point free) or RT. phi0/alpha0 [N] initial values (frame 0 fixed at 0). ``scale`` [M]
-    divides residuals (noise level per point). Robust (soft-L1) least squares.
-    Returns (direction [3], point [3], phi [N], alpha [N])."""
-    n = Xt.shape[1]
-    frames = [t for t in range(1, n) if valid[:, t].sum() >= 3]
-    d0 = init.direction / np.linalg.norm(init.direction)
-    e1, e2 = _perp_basis(d0)
-    q0 = init.point
-    s = np.ones(len(X0)) if scale is None else scale
-    use_phi, use_alpha = kind in ("R", "RT"), kind in ("T", "RT")
-
-    def unpack(x):
-        d = d0 + x[0] * e1 + x[1] * e2
-        d = d / np.linalg.norm(d)
-        q = q0 + x[2] * e1 + x[3] * e2
-        k = 4
-        phi = np.zeros(n)
-        alpha = np.zeros(n)
-        if use_phi:
-            phi[frames] = x[k : k + len(frames)]
-            k += len(frames)
-        if use_alpha:
-            alpha[frames] = x[k : k + len(frames)]
-        return d, q, phi, alpha
-
-    def resid(x):
-        d, q, phi, alpha = unpack(x)
-        out = []
-        for t in frames:
-            m = valid[:, t]
-            T = screw_transform(d, q, phi[t], alpha[t])
-            out.append(((apply(T, X0[m]) - Xt[m, t]) / s[m, None]).ravel())
-        return np.concatenate(out)
-
-    x0 = [0.0, 0.0, 0.0, 0.0]
-    if use_phi:
-        x0 += list(phi0[frames])
-    if use_alpha:
-        x0 += list(alpha0[frames])
-    res = least_squares(resid, np.array(x0), loss="soft_l1", f_scale=1.0, max_nfev=60)
-    d, q, phi, alpha = unpack(res.x)
-    if kind == "T":
-        q = init.point
-    return d, q, phi, alpha, frames
 
 
 def fit_axis_to_transforms(Ts: dict, centroid: np.ndarray, kind: str):

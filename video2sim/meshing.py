@@ -55,6 +55,7 @@ class MeshingConfig:
     axis_reach: float = 0.15  # m: ... or this close to a rotating part's axis within reach of its ends
     env_overhang: float = 0.1  # m: a plane sticking out this far both sides of the swept box ...
     env_touch: float = 0.05  # m: ... and reaching this close to the crop box's boundary is environment
+    env_slab: float = 0.015  # m: faces parallel to an environment plane within this are on it
     min_plane_fraction: float = 0.03  # planes with fewer inliers (share of vertices) are ignored
     max_env_planes: int = 6
     plane_distance_voxels: float = 1.0  # RANSAC inlier distance
@@ -242,25 +243,31 @@ def _crop_views(views: list[LinkView], lo: np.ndarray, hi: np.ndarray) -> list[L
 
 def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, rng, iterations: int = 300):
     """Deterministic normal-guided RANSAC: the plane (point, normal) through a vertex
-    along its normal with most inliers (distance < thr and normal within ~25 deg);
-    returns the inlier mask (over all vertices) after a least-squares refit."""
+    along its normal with most inliers (distance < thr/2 and normal within ~25 deg), then
+    least-squares refits on ever tighter bands (thr, thr/2, thr/4) so that the plane
+    settles on one of two close parallel layers (a rug 9 mm above the floor) instead of
+    tilting across both; returns the inlier mask (over all vertices, distance < thr)."""
     idx = np.flatnonzero(candidate)
     sample = idx if len(idx) <= 20_000 else rng.choice(idx, 20_000, replace=False)
+
+    def band(q, n, t, pts=V, nrm=N):
+        return (np.abs((pts - q) @ n) < t) & (np.abs(nrm @ n) > 0.9)
+
     best, best_count = None, 0
     for i in rng.choice(sample, min(iterations, len(sample)), replace=False):
-        n = N[i]
-        count = np.count_nonzero((np.abs((V[sample] - V[i]) @ n) < thr) & (np.abs(N[sample] @ n) > 0.9))
+        count = np.count_nonzero(band(V[i], N[i], 0.5 * thr, V[sample], N[sample]))
         if count > best_count:
-            best, best_count = (V[i], n), count
+            best, best_count = (V[i], N[i]), count
     if best is None:
         return np.zeros(len(V), bool)
     q, n = best
-    inl = candidate & (np.abs((V - q) @ n) < thr) & (np.abs(N @ n) > 0.9)
-    if inl.sum() >= 3:  # refit
-        c = V[inl].mean(0)
-        n2 = np.linalg.svd(V[inl] - c, full_matrices=False)[2][-1]
-        inl = candidate & (np.abs((V - c) @ n2) < thr) & (np.abs(N @ n2) > 0.9)
-    return inl
+    for t in (thr, 0.5 * thr, 0.25 * thr):
+        inl = candidate & band(q, n, t)
+        if inl.sum() < 3:
+            break
+        q = V[inl].mean(0)
+        n = np.linalg.svd(V[inl] - q, full_matrices=False)[2][-1]
+    return candidate & band(q, n, thr)
 
 
 def _is_env(P: np.ndarray, swept_lo, swept_hi, crop, cfg: MeshingConfig) -> bool:
@@ -297,6 +304,12 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
             break
         P = V[inl]
         if _is_env(P, swept_lo, swept_hi, crop, cfg):
+            # the slab round an environment plane is environment too: a second layer a few
+            # mm off it (a rug on the floor) would otherwise be left as a remnant smaller
+            # than min_plane_fraction, or tilt the fit across both layers
+            q = P.mean(0)
+            n = np.linalg.svd(P - q, full_matrices=False)[2][-1]
+            inl = inl | (candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9))
             env |= inl
         candidate &= ~inl
     if not env.any():

@@ -7,9 +7,11 @@ cd "$(dirname "$0")/.."
 need_apt=()
 dpkg -s libusb-1.0-0 >/dev/null 2>&1 || need_apt+=(libusb-1.0-0)        # import open3d
 dpkg -s liburdfdom-tools >/dev/null 2>&1 || need_apt+=(liburdfdom-tools) # check_urdf
+dpkg -s chromium >/dev/null 2>&1 || need_apt+=(chromium)                 # the report test renders report.html
+dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need_apt+=(fonts-dejavu-core)
 if [ ${#need_apt[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
   else
     echo "setup: please install Debian packages: ${need_apt[*]} (sudo apt-get install ...)" >&2
   fi

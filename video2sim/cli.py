@@ -10,7 +10,7 @@ import sys
 from video2sim.errors import UserError
 
 # Subcommands in the order `--help` lists them (DESIGN.md "Command line").
-COMMANDS = ("synth", "analyze", "export", "check", "eval", "bench", "demo")
+COMMANDS = ("synth", "analyze", "export", "check", "run", "eval", "bench", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

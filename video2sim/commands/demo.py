@@ -1,11 +1,8 @@
-"""`video2sim demo`: the pipeline on the shipped sample capture, as far as it goes today.
-
-1. inspect the sample (frames, ground-truth parts, a contact sheet of frames/masks/depth);
-2. `analyze --init-only` and `eval` against the sample's ground truth (the measured state
-   of the analysis);
-3. `export --from-ground-truth` (URDF, MJCF, USD, SDF) and `check` (MuJoCo replay against the
-   video, physics, cross-simulator agreement) — the asset path, independent of the analysis.
-(`run` on the sample replaces this once the full analysis lands.)"""
+"""`video2sim demo`: `video2sim run` on the shipped sample capture (samples/cabinet: a
+cabinet with a hinged door and a drawer, 40 frames 256x192, sensor-like depth): inspect the
+sample, then analysis (fast preset, CPU) -> URDF/MJCF/USD/SDF asset -> sim check ->
+report.html, and print where the report is. Resumable like `run`: a second call reuses the
+finished stages."""
 
 from __future__ import annotations
 
@@ -19,10 +16,14 @@ def register(sub) -> None:
     p.add_argument("--capture", default=str(SAMPLE), help="capture folder (default: the shipped sample)")
     p.add_argument("--out", default="demo_out", help="where to write the results")
     p.add_argument("--inspect-only", action="store_true", help="only print the sample and write its contact sheet")
+    p.add_argument("--collision", default="coacd", choices=("coacd", "vhacd", "hull"),
+                   help="convex decomposition of the collision meshes")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 
-def _inspect(cap, out: Path) -> None:
+def _inspect(cap, out: Path | None) -> None:
+    """Print the sample; with ``out``, also write its contact sheet there."""
     import numpy as np
 
     from video2sim.preview import contact_sheet
@@ -40,31 +41,25 @@ def _inspect(cap, out: Path) -> None:
             print(f"  part {p['id']} {p['name']:<8} {p['motion_type']:<2} axis {np.round(p['axis_direction'], 3).tolist()} "
                   f"through {np.round(p['axis_point'], 3).tolist()}, moves {rng}, "
                   f"{int((cap.gt_mask(0) == p['id']).sum())} px at frame 0")
-    sheet = contact_sheet(cap, out / "sample_preview.png")
-    print(f"wrote {sheet} (rows: frames, part masks, depth)")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        sheet = contact_sheet(cap, out / "sample_preview.png")
+        print(f"wrote {sheet} (rows: frames, part masks, depth)")
 
 
 def run(args) -> int:
     from video2sim.capture import load_transforms
-    from video2sim.cli import main
+    from video2sim.run import RunOptions, run_pipeline
 
     cap = load_transforms(args.capture)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    print("== 1/3 the sample")
-    _inspect(cap, out)
+    print("== the sample")
+    _inspect(cap, out if args.inspect_only else None)
     if args.inspect_only:
         return 0
-    print("\n== 2/3 analysis (init only) and its score against the ground truth")
-    rc = main(["analyze", str(cap.root), "--out", str(out / "analysis"), "--init-only", "--quiet"])
-    if rc == 0:
-        main(["eval", str(out / "analysis"), str(cap.root)])
-    print("\n== 3/3 asset from the ground-truth joints, replayed in MuJoCo against the video")
-    rc = main(["export", "--from-ground-truth", str(cap.root), "--out", str(out / "asset"), "--collision", "hull",
-               "--force"])
-    if rc != 0:
-        return rc
-    rc = main(["check", str(out / "asset"), "--capture", str(cap.root)])
-    print(f"\nresults in {out}/: sample_preview.png, analysis/, asset/ (model.urdf, model.xml, model.usda, "
-          f"model.sdf, sim_check.json, replay video)")
-    return rc
+    print(f"\n== video2sim run {cap.root} --out {out}")
+    res = run_pipeline(cap.root, out, RunOptions(collision=args.collision, progress=not args.quiet))
+    verdict = "passed" if res.check_passed else "FAILED: " + "; ".join(res.failures)
+    print(f"\nsim check {verdict}")
+    print(f"report: {res.report.resolve()}  (open it in a browser; the asset is in {out / 'asset'})")
+    return 0 if res.check_passed else 1

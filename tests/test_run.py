@@ -109,14 +109,21 @@ def test_failed_stage_leaves_no_done_and_the_rerun_continues(door_run, monkeypat
     assert (out / "DONE").exists()
 
 
-def test_run_refuses_a_foreign_folder(tmp_path, capsys):
-    cap = tmp_path / "cap"
-    cap.mkdir()
+def test_run_bad_inputs_are_one_line_errors(tmp_path, capsys):
+    """A missing input, an empty folder and an --out folder that run did not write: exit 2
+    with one line naming the fix, and nothing written into the user's folder."""
+    (tmp_path / "empty").mkdir()
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("keep me")
-    assert main(["run", str(cap), "--out", str(tmp_path / "mine")]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "error:" in err
+    cases = [([str(tmp_path / "nope"), "--out", str(tmp_path / "o1")], "does not exist"),
+             ([str(tmp_path / "empty"), "--out", str(tmp_path / "o2")], "not a recognised capture"),
+             ([str(tmp_path / "empty"), "--out", str(tmp_path / "mine")], "choose another --out")]
+    for argv, words in cases:
+        assert main(["run", *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, err
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == ["notes.txt"]
+    assert not (tmp_path / "o1" / "DONE").exists() and not (tmp_path / "o2" / "DONE").exists()
 
 
 def _chromium() -> str:

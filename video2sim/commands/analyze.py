@@ -23,21 +23,32 @@ def register(sub) -> None:
     p.add_argument("--no-motion-loss", action="store_true", help="ablation: drop the motion loss")
     p.add_argument("--flow-model", help="optional RAFT-style ONNX flow model (default: OpenCV DIS)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_input_options(p)
+    p.set_defaults(func=run)
+
+
+INPUT_OPTIONS = ("intrinsics", "fov", "depth_model", "depth_kind", "max_frames")
+
+
+def add_input_options(p) -> None:
+    """The options of inputs that must be converted (videos, image folders); `run` shares them."""
     g = p.add_argument_group("video / image-folder inputs (see video2sim/loaders/video.py)")
     g.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (pixel centres at +0.5)")
     g.add_argument("--fov", type=float, help="horizontal field of view in degrees, instead of --intrinsics")
     g.add_argument("--depth-model", help="ONNX depth model (Depth-Anything-V2 style) for inputs without depth")
     g.add_argument("--depth-kind", choices=("disparity", "metric"), help="what the depth model outputs")
-    p.add_argument("--max-frames", type=int, help="use at most this many frames of a converted input")
-    p.set_defaults(func=run)
+    g.add_argument("--max-frames", type=int, help="use at most this many frames of a converted input")
+
+
+def input_options(args) -> dict:
+    return {k: getattr(args, k) for k in INPUT_OPTIONS if getattr(args, k) is not None}
 
 
 def _open_input(args):
     """Any supported input -> a Capture (converted inputs are cached beside --out)."""
     from video2sim.loaders import open_capture
 
-    opts = {k: getattr(args, k) for k in ("intrinsics", "fov", "depth_model", "depth_kind", "max_frames")
-            if getattr(args, k) is not None}
+    opts = input_options(args)
     work = Path(args.out).resolve().parent / ".video2sim_inputs"
     return open_capture(args.capture, work_dir=work, **opts)
 

@@ -9,6 +9,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def register(sub) -> None:
+    from video2sim.commands.analyze import add_input_options
+
     p = sub.add_parser("run", help="input -> analysis -> URDF/MJCF/USD/SDF asset -> sim check -> report.html")
     p.add_argument("input", help="a transforms.json capture folder, a Stray Scanner or Polycam folder, a Record3D "
                                  ".r3d, a video file or an image folder")
@@ -25,20 +27,15 @@ def register(sub) -> None:
     p.add_argument("--iou-min", type=float, help="mean replay IoU per moving link the check demands (default 0.9)")
     p.add_argument("--force", action="store_true", help="recompute every stage, even those up to date")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    g = p.add_argument_group("video / image-folder inputs (see video2sim/loaders/video.py)")
-    g.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (pixel centres at +0.5)")
-    g.add_argument("--fov", type=float, help="horizontal field of view in degrees, instead of --intrinsics")
-    g.add_argument("--depth-model", help="ONNX depth model (Depth-Anything-V2 style) for inputs without depth")
-    g.add_argument("--depth-kind", choices=("disparity", "metric"), help="what the depth model outputs")
-    g.add_argument("--max-frames", type=int, help="use at most this many frames of a converted input")
+    add_input_options(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from video2sim.commands.analyze import input_options
     from video2sim.run import RunOptions, run_pipeline
 
-    inputs = {k: getattr(args, k) for k in ("intrinsics", "fov", "depth_model", "depth_kind", "max_frames")
-              if getattr(args, k) is not None}
+    inputs = input_options(args)
     opts = RunOptions(init_only=args.init_only, preset=args.preset, device=args.device, iterations=args.iterations,
                       flow_model=args.flow_model, formats=args.formats, collision=args.collision,
                       iou_min=args.iou_min, input_options=inputs, progress=not args.quiet)

@@ -34,6 +34,27 @@ def judge(phi: np.ndarray, alpha: np.ndarray, radius: float, phi_min: float, alp
     return {(True, False): "T", (False, True): "R", (True, True): "RT"}.get((slide, rot))
 
 
+def decide(phi: np.ndarray, alpha: np.ndarray, radius: float, explained: dict, phi_min: float,
+           alpha_min_frac: float, explain_min: float) -> str | None:
+    """The motion-type decision at iter_judge: a screw component (rotation, translation) is
+    part of the type when it is large (the paper's rule, judge()) and when it explains the
+    part's loss: switching it off raises the part's loss by at least explain_min of the loss
+    so left (explained["R"], explained["T"], from train.explained). A part whose whole
+    motion explains less than explain_min of its static loss (explained["motion"]) is not
+    a motion part (None: pruned). Where the whole motion explains enough but neither large
+    component does alone, the larger-explaining large one is kept."""
+    big = judge(phi, alpha, radius, phi_min, alpha_min_frac)
+    if big is None or explained["motion"] < explain_min:
+        return None
+    rot = "R" in big and explained["R"] >= explain_min
+    slide = "T" in big and explained["T"] >= explain_min
+    if not (rot or slide):
+        cands = [c for c in "RT" if c in big]
+        best = max(cands, key=lambda c: explained[c])
+        rot, slide = best == "R", best == "T"
+    return {(True, False): "T", (False, True): "R", (True, True): "RT"}[(slide, rot)]
+
+
 def fit_pitch(phi: np.ndarray, alpha: np.ndarray, rms_frac: float, rms_max: float) -> tuple[float | None, float]:
     """alpha ~ pitch phi through the origin over frames (phi, alpha [N]). Returns (pitch or None
     when the fit is poor, i.e. two independent joints, rms residual in metres)."""

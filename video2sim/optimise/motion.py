@@ -86,3 +86,16 @@ def relative(m: ScrewMotion, a: int, b: int):
     Rb, tb, _ = m.transform(b)
     R = Rb @ Ra.T
     return R, tb - R @ ta
+
+
+class Ablated:
+    """A ScrewMotion with its rotation and/or translation switched off (the hypotheses of
+    the motion-type decision): same axis, phi x rot, alpha x slide; usable wherever posed()
+    and relative() take a motion."""
+
+    def __init__(self, m: ScrewMotion, rot: bool, slide: bool):
+        self.m, self.rot, self.slide = m, float(rot), float(slide)
+
+    def transform(self, frame: int):
+        phi, alpha = self.m.joints()
+        return screw(self.m.unit(), self.m.point, phi[frame] * self.rot, alpha[frame] * self.slide)

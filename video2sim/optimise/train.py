@@ -13,11 +13,11 @@ import torch
 from tqdm import tqdm
 
 from video2sim.initialise import PartMotion
-from video2sim.optimise.classify import enclosing_radius, fit_pitch, judge
+from video2sim.optimise.classify import decide, enclosing_radius, fit_pitch
 from video2sim.optimise.config import OptimConfig
 from video2sim.optimise.gaussians import Frame, GaussianScene, init_scene
 from video2sim.optimise.losses import motion_loss, normal_loss, rend_loss
-from video2sim.optimise.motion import ScrewMotion, posed, relative
+from video2sim.optimise.motion import Ablated, ScrewMotion, posed, relative
 from video2sim.splat import render
 
 
@@ -98,12 +98,13 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         if k in tracks and cfg.use_motion:
             Xt = np.asarray(tracks[k]["Xt"], np.float64)
             trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(np.isfinite(Xt).all(-1), device=dev))
+    data = {"img": img, "nrm": nrm, "view": view, "Ks": Ks, "w": w, "h": h, "bg": bg, "trk": trk}
     history, judged = [], {}
     bar = tqdm(range(cfg.iterations), desc="optimise", disable=not progress, dynamic_ncols=True)
     t_loop = time.perf_counter()
     for it in bar:
         if it == cfg.iter_judge:
-            judged = _judge(scene, motions, radius, cfg)
+            judged = _judge(scene, motions, radius, cfg, data, stats)
         hi_frame = n - 1 if cfg.frame_warmup_frac <= 0 else max(1, min(n - 1, int(round(
             (n - 1) * (it + 1) / (cfg.frame_warmup_frac * cfg.iterations)))))
         a, b = rng.choice(hi_frame + 1, 2, replace=False)
@@ -143,7 +144,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
                             parts=len(motions))
     t_end = time.perf_counter()
     if cfg.iterations <= cfg.iter_judge:
-        judged = _judge(scene, motions, radius, cfg)
+        judged = _judge(scene, motions, radius, cfg, data, stats)
     result_parts, kept = [], []
     new_part = torch.zeros_like(scene.part)
     for k, m in motions.items():
@@ -158,13 +159,85 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     return OptimResult(result_parts, kept, scene, history, judged, timing, stats)
 
 
-def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig) -> dict:
+def _pixel_loss(out: dict, img: torch.Tensor, nrm: torch.Tensor, cfg: OptimConfig) -> torch.Tensor:
+    """Per-pixel training loss [H, W] without the (windowed) D-SSIM term, scaled so that its
+    sum is the frame's contribution to lambda_rend L_rend + lambda_normal L_normal."""
+    h, w = img.shape[:2]
+    lm = cfg.lambda_rend * (1 - cfg.lambda_dssim) * (out["rgb"] - img).abs().mean(-1) if cfg.use_rend else 0 * img[..., 0]
+    if cfg.use_normal:
+        valid = nrm.abs().sum(-1) > 0
+        n = out["normal"] / out["normal"].norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        ln = torch.where(valid, 1.0 - (n * nrm).sum(-1).abs(), torch.zeros_like(lm))
+        lm = lm + cfg.lambda_normal * ln / valid.sum().clamp_min(1) * (h * w)
+    return lm / (h * w)
+
+
+@torch.no_grad()
+def explained(scene: GaussianScene, motions: dict, data: dict, cfg: OptimConfig) -> dict:
+    """How much of each part's loss its screw components explain (the evidence of the
+    motion-type decision, paper Sec. 4.4-4.5): every part is re-evaluated with its rotation,
+    its translation, and both switched off (same axis and joint values otherwise), on up to
+    cfg.judge_frames frames spread over the video (rendering + normal loss per pixel, motion
+    loss of its tracks from frame 0). With L_x the part's loss under hypothesis x, summed over
+    the pixels where any hypothesis changes the render (the part's footprint in both poses)
+    plus its motion loss: explained[k] = {"R": (L_noR - L) / L_noR, "T": (L_noT - L) / L_noT,
+    "motion": (L_static - L) / L_static, ...}, i.e. the fraction of the loss left without a
+    component that the component removes (<= 1; <= 0 where it explains nothing)."""
+    n = len(data["img"])
+    frames = np.unique(np.linspace(1, n - 1, min(n - 1, cfg.judge_frames)).round().astype(int))
+    opac, scales = torch.sigmoid(scene.opacity_logits), scene.log_scales.exp()
+    hyps = {"noR": (False, True), "noT": (True, False), "static": (False, False)}
+
+    def draw(mo, f):
+        mu, qu = posed(scene.means, scene.quats, scene.part, mo, int(f))
+        return render(mu, qu, scales, opac, scene.colors, data["view"][f], data["Ks"][f], data["w"], data["h"],
+                      sh_degree=scene.sh_degree, background=data["bg"], backend=cfg.backend)
+
+    def track_loss(m, k, f):
+        if k not in data["trk"]:
+            return 0.0
+        Xt, ok = data["trk"][k]
+        both = (ok[:, 0] & ok[:, f]).nonzero().squeeze(1)
+        R, t = relative(m, 0, int(f))
+        return float(cfg.lambda_motion * motion_loss(R, t, Xt[both, 0], Xt[both, f]))
+
+    full = {}
+    for f in frames:
+        out = draw(motions, f)
+        full[f] = (out["rgb"], out["normal"], _pixel_loss(out, data["img"][f], data["nrm"][f], cfg))
+    res = {}
+    for k, m in motions.items():
+        loss = {x: [] for x in ("full", *hyps)}
+        region = {}
+        for f in frames:
+            rgb0, n0, l0 = full[f]
+            maps, diff = {}, torch.zeros_like(l0, dtype=torch.bool)
+            for x, (rot, slide) in hyps.items():
+                out = draw({**motions, k: Ablated(m, rot, slide)}, f)
+                maps[x] = (_pixel_loss(out, data["img"][f], data["nrm"][f], cfg), track_loss(Ablated(m, rot, slide), k, f))
+                diff |= ((out["rgb"] - rgb0).abs().sum(-1) > 1e-4) | ((out["normal"] - n0).abs().sum(-1) > 1e-4)
+            region[f] = diff
+            loss["full"].append(float(l0[diff].sum()) + track_loss(m, k, f))
+            for x, (lm, lt) in maps.items():
+                loss[x].append(float(lm[diff].sum()) + lt)
+        L = {x: float(np.mean(v)) for x, v in loss.items()}
+        frac = {x: (L[x] - L["full"]) / L[x] if L[x] > 0 else 0.0 for x in hyps}
+        res[k] = {"R": frac["noR"], "T": frac["noT"], "motion": frac["static"], "loss": L,
+                  "pixels": float(np.mean([float(r.sum()) for r in region.values()]))}
+    return res
+
+
+def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig, data: dict, stats: dict) -> dict:
     """Classify every part; prune non-moving ones into GS^0; T drops rotation, R translation."""
     out = {}
+    ev = explained(scene, motions, data, cfg)
+    stats["judge"] = {}
     for k in list(motions):
         m = motions[k]
         phi, alpha = (v.detach().cpu().numpy() for v in m.joints())
-        mt = judge(phi, alpha, radius[k], cfg.phi_min, cfg.alpha_min_frac)
+        mt = decide(phi, alpha, radius[k], ev[k], cfg.phi_min, cfg.alpha_min_frac, cfg.explain_min)
+        stats["judge"][str(k)] = {"type": mt, "max_phi": float(np.abs(phi).max()), "max_alpha": float(np.abs(alpha).max()),
+                                  "radius": float(radius[k]), **{x: ev[k][x] for x in ("R", "T", "motion", "pixels")}}
         out[k] = mt
         if mt is None:
             with torch.no_grad():

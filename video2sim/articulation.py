@@ -461,6 +461,7 @@ def build_model(
     build: BuildConfig | None = None,
     environment=None,
     meta: dict | None = None,
+    progress: bool = False,
 ) -> ArticulatedModel:
     """Assemble a model from part motions and frame-0 world-frame meshes
     (``link_meshes[0]`` the base, ``link_meshes[k]`` part k; missing ones are allowed but a
@@ -468,8 +469,11 @@ def build_model(
     with ``collision`` and inertia comes from them with ``build.density``."""
     from video2sim.collision import CollisionConfig, decompose, inertial_from_pieces
 
+    from tqdm import tqdm
+
     collision = collision or CollisionConfig()
     build = build or BuildConfig()
+    bar = tqdm(total=len(parts) + 1, desc=f"collision ({collision.method})", disable=not progress, leave=False)
 
     def make_link(lname, pose0, world_mesh, role, part_id):
         lk = Link(lname, pose0, role=role, part_id=part_id)
@@ -482,6 +486,7 @@ def build_model(
                 lk.inertial = inertial_from_pieces(lk.collision, build.density, min_mass=build.min_mass)
         if role != "base" and lk.inertial is None:
             lk.inertial = box_inertial(build.min_mass, np.full(3, 0.05))
+        bar.update()
         return lk
 
     base = make_link("base", np.eye(4), link_meshes.get(0), "base", None)
@@ -534,6 +539,7 @@ def build_model(
             joints.append(Joint(f"{lname}_slide", "prismatic", carrier, lname, np.eye(4), d.copy(), plo, phi,
                                 mimic=mimic, values=tvals, **common))
         links.append(make_link(lname, pose0, mesh, "part", part.id))
+    bar.close()
     model = ArticulatedModel(_ident(name), links, joints, environment=environment, meta=dict(meta or {}))
     for j in model.joints:  # damping and effort scaled to what each joint moves
         load = model.effective_inertia(j.name)
@@ -565,6 +571,7 @@ def from_ground_truth(
     collision: "CollisionConfig | None" = None,
     build: BuildConfig | None = None,
     with_scene: bool = False,
+    progress: bool = False,
 ) -> ArticulatedModel:
     """Model of a synthetic capture from its ground-truth motions; the meshes are fused
     from the capture's depth and ground-truth masks (the real meshing path), not copied."""
@@ -576,11 +583,13 @@ def from_ground_truth(
     if gt.get("num_frames") not in (None, capture.num_frames):
         raise UserError(f"{capture_dir}: ground_truth.json has {gt.get('num_frames')} frames, "
                         f"transforms.json {capture.num_frames}: regenerate the capture")
+    if progress:
+        print(f"meshing {len(parts) + 1} links (TSDF fusion of {capture.num_frames} frames)")
     meshes = mesh_links(capture, parts, capture.gt_mask, meshing, with_scene=with_scene)
     env = meshes.pop("scene", None)
     name = str(gt.get("category") or Path(capture_dir).name)
     return build_model(name, parts, meshes, collision, build, environment=env,
-                       meta={"source": "ground_truth", "capture": str(capture_dir)})
+                       meta={"source": "ground_truth", "capture": str(capture_dir)}, progress=progress)
 
 
 def from_analysis(
@@ -590,6 +599,7 @@ def from_analysis(
     collision: "CollisionConfig | None" = None,
     build: BuildConfig | None = None,
     with_scene: bool = False,
+    progress: bool = False,
 ) -> ArticulatedModel:
     """Model from ``analysis.json`` (motions) and its ``segmentation/`` label maps, meshed
     from the capture's depth."""
@@ -610,7 +620,10 @@ def from_analysis(
     def labels(i: int) -> np.ndarray:
         return read_label_map(seg / f"{i:05d}.png")
 
+    if progress:
+        print(f"meshing {len(parts) + 1} links (TSDF fusion of {capture.num_frames} frames)")
     meshes = mesh_links(capture, parts, labels, meshing, with_scene=with_scene)
     env = meshes.pop("scene", None)
     return build_model(Path(capture_dir).name or "model", parts, meshes, collision, build, environment=env,
-                       meta={"source": "analysis", "analysis": str(analysis_dir), "capture": str(capture_dir)})
+                       meta={"source": "analysis", "analysis": str(analysis_dir), "capture": str(capture_dir)},
+                       progress=progress)

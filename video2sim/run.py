@@ -69,8 +69,9 @@ class RunOptions:
         return argv
 
     def export_argv(self, analysis: Path, capture: Path, out: Path) -> list[str]:
-        return ["export", str(analysis), "--capture", str(capture), "--out", str(out), "--formats", self.formats,
+        argv = ["export", str(analysis), "--capture", str(capture), "--out", str(out), "--formats", self.formats,
                 "--collision", self.collision, "--force"]
+        return argv if self.progress else [*argv, "--quiet"]
 
     def check_argv(self, asset: Path, capture: Path, analysis: Path) -> list[str]:
         argv = ["check", str(asset), "--capture", str(capture), "--analysis", str(analysis)]

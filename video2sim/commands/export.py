@@ -40,6 +40,7 @@ def register(sub) -> None:
     p.add_argument("--voxel-size", type=float, default=None, help="TSDF voxel size in metres")
     p.add_argument("--crop-margin", type=float, default=None, help="metres of base kept around the moving parts")
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=run)
 
 
@@ -88,7 +89,7 @@ def run(args) -> int:
         src = Path(args.from_ground_truth)
         if not src.is_dir():
             raise UserError(f"{src} is not a folder: pass a capture written by `video2sim synth`")
-        model = articulation.from_ground_truth(src, mc, cc, bc, with_scene=args.with_scene)
+        model = articulation.from_ground_truth(src, mc, cc, bc, with_scene=args.with_scene, progress=not args.quiet)
     else:
         adir = Path(args.analysis)
         capture = args.capture
@@ -97,7 +98,8 @@ def run(args) -> int:
             capture = json.loads(meta.read_text()).get("capture") if meta.exists() else None
             if capture is None:
                 raise UserError(f"{adir}/analysis.json names no capture: pass --capture CAPTURE")
-        model = articulation.from_analysis(adir, capture, mc, cc, bc, with_scene=args.with_scene)
+        model = articulation.from_analysis(adir, capture, mc, cc, bc, with_scene=args.with_scene,
+                                           progress=not args.quiet)
     t_model = time.perf_counter() - t0
 
     out.parent.mkdir(parents=True, exist_ok=True)

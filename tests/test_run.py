@@ -157,3 +157,20 @@ def test_report_renders_in_headless_chromium(door_run, tmp_path):
     assert re.search(r'<video id="replay-video"[^>]+src="data:video/mp4;base64,', dom)
     links = re.findall(r'class="asset-file" href="([^"]+)"', dom)
     assert "asset/model.urdf" in links and all((out / h).exists() for h in links)
+
+
+def test_run_on_a_static_video_stops_with_one_line_and_no_done(synth_capture, tmp_path, capsys):
+    """Nothing moves: the analyze stage's one-line error reaches the user through run, and the
+    run folder has no DONE, no analysis and no asset."""
+    src = synth_capture("cabinet", frames=6, width=96, height=72, depth="sensor")
+    cap = tmp_path / "static"
+    shutil.copytree(src, cap)
+    tf = json.loads((cap / "transforms.json").read_text())
+    for fr in tf["frames"]:
+        fr.update({k: tf["frames"][0][k] for k in ("file_path", "depth_file_path", "transform_matrix")})
+    (cap / "transforms.json").write_text(json.dumps(tf))
+    out = tmp_path / "run"
+    assert main(["run", str(cap), "--out", str(out), "--init-only", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no moving part" in err, err
+    assert not (out / "DONE").exists() and not (out / "analysis").exists() and not (out / "asset").exists()

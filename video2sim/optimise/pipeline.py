@@ -39,6 +39,11 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
 
     def fill(tmp: Path) -> None:
         labels = relabel(init_res.labels, res.kept)
+        if capture is not None:  # rendered from the optimised scene; the init labels where it says nothing
+            from video2sim.capture import load_transforms
+            from video2sim.optimise.labels import capture_labels
+
+            labels, _ = capture_labels(load_transforms(capture), res.scene, res.parts, labels)
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):
             write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
@@ -48,7 +53,11 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                "init": {"parts": init_parts},
                "optimise": {"preset": preset_name, "judged": {str(k): v for k, v in res.judged.items()},
                             "kept_init_ids": res.kept, "stats": res.stats,
-                            "segmentation": "the initialisation's label maps; pruned parts are static, the "
+                            "segmentation": "rendered from the optimised Gaussians at the capture resolution "
+                                            "(optimise/labels.py: front-most part surfels agreeing with the "
+                                            "observed depth; the init label maps, retained parts renumbered, "
+                                            "where the render does not cover a pixel)" if capture is not None
+                                            else "the initialisation's label maps; pruned parts are static, the "
                                             "retained parts renumbered",
                             "checkpoint": "gaussians.npz", "config": asdict(cfg)},
                "timing": {**init_res.timing, **res.timing, **timing}}

@@ -171,3 +171,21 @@ def test_ground_truth_meshing_liftchair_base_not_empty(tmp_path_factory):
     assert errs[seat]["chamfer"] <= 0.01 and errs[seat]["accuracy"] <= 0.005, errs[seat]
     assert len(meshes[0].faces) > 1000
     assert errs[0]["accuracy"] <= 0.005 and errs[0]["completeness"] <= 0.03, errs[0]
+
+
+@pytest.mark.parametrize("category", ["door", "faucet"])
+def test_ground_truth_meshing_base(tmp_path_factory, category):
+    """The static base against the object's true static geometry (sensor depth, 40 frames,
+    256x192): within 1 cm Chamfer and accurate to 5 mm, as are the moving links. The door:
+    its jamb without the wall it stands in, the floor under the swing or the room behind
+    (accuracy was 8 cm with them); the faucet: the counter, sink and column it stands on,
+    a finite plane wider than the lever that is not the room's (completeness was 21 cm
+    without it)."""
+    from video2sim.meshing import ground_truth_link_errors
+
+    cap, parts, gt, meshes = _synth_meshes(tmp_path_factory, category)
+    errs = ground_truth_link_errors(cap, parts, gt, meshes)
+    assert set(errs) == {0} | {p.id for p in parts}
+    for k, r in errs.items():
+        assert r["observed"] > 200, (k, r)
+        assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (k, r)

@@ -16,9 +16,12 @@ optionally colour), so any source of per-link depth plugs in:
 Each link: fuse (open3d tensor ``VoxelBlockGrid``; ``ScalableTSDFVolume`` returns empty
 meshes in open3d 0.20), extract, keep the relevant connected components, simplify to a
 face budget (fast-simplification) and keep vertex colour. The static base is cropped to
-a box around the moving parts' swept volume (``crop_margin``), environment planes
-(floor, walls: planes overhanging the swept box on both sides) are removed, and only components attached
-to the moving parts (near them, or near a rotating part's axis) are kept. ``with_scene`` also fuses the whole static scene coarsely.
+a box around the moving parts' swept volume (``crop_margin``, grown where the kept base
+reaches it), the room's planes (floor, walls: :func:`_remove_env_planes`) are removed,
+and only components attached to the moving parts (near them, near a rotating part's
+axis, or through a chain of close components) are kept. TSDF output is put in a
+canonical order first, so that the result does not vary from run to run. ``with_scene``
+also fuses the whole static scene coarsely.
 """
 
 from __future__ import annotations
@@ -52,13 +55,18 @@ class MeshingConfig:
     speck_area: float = 2e-5  # m^2: components smaller than this are never kept
     crop_margin: float = 0.6  # m around the moving parts' swept box, for the base
     attach_distance: float = 0.06  # m: base components this close to a moving part are kept ...
-    axis_reach: float = 0.15  # m: ... or this close to a rotating part's axis within reach of its ends
+    axis_reach: float = 0.15  # m: ... or this close to a rotating part's axis within reach of its ends ...
+    link_distance: float = 0.015  # m: ... and then those this close to a kept one
+    crop_grow_steps: int = 2  # times the crop box may grow where the base reaches it ...
+    crop_grow_vertices: int = 20  # ... with at least this many vertices (within two voxels)
     env_overhang: float = 0.1  # m: a plane sticking out this far both sides of the swept box ...
-    env_touch: float = 0.05  # m: ... and reaching this close to the crop box's boundary is environment
+    env_touch: float = 0.05  # m: ... its regions reaching this close to the crop box's boundary are environment
     env_slab: float = 0.015  # m: faces parallel to an environment plane within this are on it
+    env_region_gap: float = 0.1  # m: pieces of a plane closer than this are one region
     min_plane_fraction: float = 0.03  # planes with fewer inliers (share of vertices) are ignored
     max_env_planes: int = 6
     plane_distance_voxels: float = 1.0  # RANSAC inlier distance
+    ransac_seed: int = 0
     min_env_region_faces: int = 50  # smaller regions on an environment plane are dropped too
     scene_voxel_size: float = 0.02
     scene_face_budget: int = 60_000
@@ -112,7 +120,22 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
     if len(F) == 0:
         return trimesh.Trimesh()
     C = (np.clip(np.asarray(m.vertex_colors), 0, 1) * 255).astype(np.uint8) if m.has_vertex_colors() else None
+    V, F, C = _canonical_order(V, F, C)
     return trimesh.Trimesh(V, F, vertex_colors=C, process=False)
+
+
+def _canonical_order(V: np.ndarray, F: np.ndarray, C: np.ndarray | None):
+    """Vertices sorted by position, faces by their (rotated) vertex indices: the block
+    hash map of the TSDF returns the same surface in a different order on every run, and
+    all that follows (component labels, RANSAC samples) must not depend on that order."""
+    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    F = inv[F]
+    r = np.argmin(F, axis=1)  # rotate each face to start at its smallest index (winding kept)
+    F = np.take_along_axis(F, (r[:, None] + np.arange(3)) % 3, axis=1)
+    F = F[np.lexsort((F[:, 2], F[:, 1], F[:, 0]))]
+    return V[order], F, (C[order] if C is not None else None)
 
 
 def keep_components(mesh: trimesh.Trimesh, min_fraction: float,
@@ -241,27 +264,45 @@ def _crop_views(views: list[LinkView], lo: np.ndarray, hi: np.ndarray) -> list[L
     return out
 
 
-def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, rng, iterations: int = 300):
-    """Deterministic normal-guided RANSAC: the plane (point, normal) through a vertex
-    along its normal with most inliers (distance < thr/2 and normal within ~25 deg), then
-    least-squares refits on ever tighter bands (thr, thr/2, thr/4) so that the plane
-    settles on one of two close parallel layers (a rug 9 mm above the floor) instead of
-    tilting across both; returns the inlier mask (over all vertices, distance < thr)."""
+def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, rng, iterations: int = 300,
+               pairs: int = 4):
+    """Normal-guided three-point RANSAC: per seed vertex, ``pairs`` planes through it and
+    two random vertices of its rough plane (within 4 thr along its normal, normals
+    within ~25 deg) -- wide baselines, so a hypothesis is not tilted by the noise of one
+    vertex normal; the plane with most inliers (distance < thr/2 and normal within
+    ~25 deg) is refitted by least squares on tight bands (thr/2, thr/4) so that it
+    settles on one of two close parallel layers (a rug 8 mm above the floor, a door
+    jamb 2 cm in front of its wall) instead of tilting across both; returns the inlier
+    mask (over all vertices, distance < thr)."""
     idx = np.flatnonzero(candidate)
     sample = idx if len(idx) <= 20_000 else rng.choice(idx, 20_000, replace=False)
+    S, SN = V[sample], N[sample]
 
     def band(q, n, t, pts=V, nrm=N):
         return (np.abs((pts - q) @ n) < t) & (np.abs(nrm @ n) > 0.9)
 
     best, best_count = None, 0
-    for i in rng.choice(sample, min(iterations, len(sample)), replace=False):
-        count = np.count_nonzero(band(V[i], N[i], 0.5 * thr, V[sample], N[sample]))
-        if count > best_count:
-            best, best_count = (V[i], N[i]), count
+    for i in rng.choice(len(S), min(iterations, len(S)), replace=False):
+        q0, n0 = S[i], SN[i]
+        rough = np.flatnonzero(band(q0, n0, 4 * thr, S, SN))
+        if len(rough) < 3:
+            continue
+        for _ in range(pairs):
+            j, k = rng.choice(rough, 2, replace=False)
+            n = np.cross(S[j] - q0, S[k] - q0)
+            nn = float(np.linalg.norm(n))
+            if nn < 1e-3:  # twice the triangle's area in m^2: too narrow to fix a normal
+                continue
+            n = n / nn
+            if abs(float(n @ n0)) < 0.9:
+                continue
+            count = np.count_nonzero(band(q0, n, 0.5 * thr, S, SN))
+            if count > best_count:
+                best, best_count = (q0, n), count
     if best is None:
         return np.zeros(len(V), bool)
     q, n = best
-    for t in (thr, 0.5 * thr, 0.25 * thr):
+    for t in (0.5 * thr, 0.25 * thr):
         inl = candidate & band(q, n, t)
         if inl.sum() < 3:
             break
@@ -270,62 +311,139 @@ def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, 
     return candidate & band(q, n, thr)
 
 
-def _is_env(P: np.ndarray, swept_lo, swept_hi, crop, cfg: MeshingConfig) -> bool:
+def _overhangs(P: np.ndarray, swept_lo, swept_hi, cfg: MeshingConfig) -> bool:
+    """Points sticking out of the swept box by ``env_overhang`` on both sides of some axis."""
     over = np.minimum(swept_lo - P.min(0), P.max(0) - swept_hi)
-    if np.max(over) < cfg.env_overhang:
-        return False
-    if crop is None:
-        return True
+    return bool(np.max(over) >= cfg.env_overhang)
+
+
+def _touches(P: np.ndarray, crop, tol: float) -> bool:
+    """Points reaching within ``tol`` of the crop box's boundary on some side."""
     gap = np.minimum(P.min(0) - crop[0], crop[1] - P.max(0))
-    return bool(np.min(gap) <= cfg.env_touch)
+    return bool(np.min(gap) <= tol)
+
+
+def _plane_regions(P: np.ndarray, gap: float) -> np.ndarray:
+    """Labels of the points' regions: points (thinned to a gap/5 grid) closer than ``gap``
+    are connected, so a plane's pieces separated by less (occlusion seams, label
+    borders, a door jamb across a wall) form one region and pieces farther apart (a desk
+    and a side table of the same height) do not."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    cell = np.floor(P / (gap / 5)).astype(np.int64)
+    _, first, inv = np.unique(cell, axis=0, return_index=True, return_inverse=True)
+    Q = P[first]
+    pairs = cKDTree(Q).query_pairs(gap, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(Q), len(Q)))
+    _, lab = connected_components(g, directed=False)
+    return lab[inv.ravel()]
 
 
 def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingConfig,
-                       crop: tuple[np.ndarray, np.ndarray] | None = None) -> trimesh.Trimesh:
-    """Drop faces on environment planes: large planes (floor, walls) whose inliers stick
-    out of the moving parts' swept box by ``env_overhang`` on both sides of some axis and,
-    given the ``crop`` box, run on to its boundary (within ``env_touch``) on some side:
-    the room continues past the crop, a desk under a laptop or a counter round a faucet
-    (wider than the moving part, but finite) does not. The object's own faces (a
-    cabinet's sides, top, front) stay inside the swept box."""
+                       crop: tuple[np.ndarray, np.ndarray], rng_seed: int = 0) -> trimesh.Trimesh:
+    """Drop faces on environment planes (floor, walls).
+
+    Planes are found by RANSAC (:func:`_fit_plane`, at most ``max_env_planes``, each
+    holding at least ``min_plane_fraction`` of the vertices) and split into regions
+    (:func:`_plane_regions`: pieces closer than ``env_region_gap`` joined). A plane is
+    the room's when one of its regions both sticks out of the moving parts' swept box by
+    ``env_overhang`` on both sides of some axis and runs on to the crop box's boundary
+    (within ``env_touch``): the room continues past the crop round the object, while an
+    object's own faces (a cabinet's sides, top, front) stay within the swept box on one
+    side at least, and a desk under a laptop or a counter round a faucet (wider than the
+    moving parts, but finite) stays inside the crop -- the crop box must therefore hold
+    the whole object, and mesh_links grows it until it does. A room plane takes the faces
+    parallel to it within ``env_slab`` (a rug on the floor) and the crease where it meets
+    another (vertices within ``env_slab`` of both); of its faces, the regions that reach
+    the crop boundary, or have fewer than ``min_env_region_faces`` faces, are dropped
+    (a side table as high as the laptop's desk, 20 cm off it, is another region: the
+    desk stays), and so are components left lying within its slab and within
+    ``env_region_gap`` of a dropped region and facing along its normal on the whole
+    (the plane's noise: bumps whose normals are off, as on a floor seen at a grazing
+    angle through a doorway)."""
     V = np.asarray(mesh.vertices)
     if len(V) < 100:
         return mesh
     N = np.asarray(mesh.vertex_normals)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(rng_seed)
     candidate = np.ones(len(V), bool)  # not yet explained by a plane
-    env = np.zeros(len(V), bool)
+    plane_of = np.full(len(V), -1)  # room plane per vertex
+    planes = []
     thr = cfg.plane_distance_voxels * cfg.voxel_size
-    for _ in range(cfg.max_env_planes):
+    for k in range(cfg.max_env_planes):
         if candidate.sum() < max(100, cfg.min_plane_fraction * len(V)):
             break
         inl = _fit_plane(V, N, candidate, thr, rng)
         if inl.sum() < cfg.min_plane_fraction * len(V):
             break
         P = V[inl]
-        if _is_env(P, swept_lo, swept_hi, crop, cfg):
+        if _overhangs(P, swept_lo, swept_hi, cfg):
+            reg = _plane_regions(P, cfg.env_region_gap)
+            room = any(_overhangs(P[reg == r], swept_lo, swept_hi, cfg) and _touches(P[reg == r], crop, cfg.env_touch)
+                       for r in np.unique(reg))
+        else:
+            room = False
+        if room:
             # the slab round an environment plane is environment too: a second layer a few
             # mm off it (a rug on the floor) would otherwise be left as a remnant smaller
-            # than min_plane_fraction, or tilt the fit across both layers
+            # than min_plane_fraction; the plane is refitted to the whole slab, as a fit
+            # across two wide layers tilts (its far ends would leave the slab)
             q = P.mean(0)
             n = np.linalg.svd(P - q, full_matrices=False)[2][-1]
+            for _ in range(2):
+                slab = candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9)
+                q = V[slab].mean(0)
+                n = np.linalg.svd(V[slab] - q, full_matrices=False)[2][-1]
             inl = inl | (candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9))
-            env |= inl
+            plane_of[inl] = k
+            planes.append((k, q, n))
         candidate &= ~inl
-    if not env.any():
+    if len(planes) >= 2:
+        # the rounded crease where two such planes meet (floor and wall) is on neither by
+        # its normals, but within the slab of both: it goes with the nearer
+        free = np.flatnonzero(plane_of < 0)
+        dist = np.stack([np.abs((V[free] - q) @ n) for _, q, n in planes], axis=1)
+        crease = np.count_nonzero(dist < cfg.env_slab, axis=1) >= 2
+        plane_of[free[crease]] = np.array([k for k, _, _ in planes])[np.argmin(dist[crease], axis=1)]
+    fp = plane_of[mesh.faces]
+    on_plane = np.all(fp >= 0, axis=1)  # a face across a crease goes with its first vertex's plane
+    if not on_plane.any():
         return mesh
-    # remove the connected regions of environment-plane faces that overhang themselves
-    # (a cabinet's inner bottom, 2 cm above the floor plane, is a separate region)
-    faces = np.flatnonzero(np.all(env[mesh.faces], axis=1))
-    sub = mesh.submesh([faces], append=True, only_watertight=False)
-    labels = trimesh.graph.connected_component_labels(sub.face_adjacency, node_count=len(sub.faces))
     drop = np.zeros(len(mesh.faces), bool)
-    for c in np.unique(labels):
-        fc = faces[labels == c]
-        P = V[np.unique(mesh.faces[fc])]
-        if _is_env(P, swept_lo, swept_hi, crop, cfg) or len(fc) < cfg.min_env_region_faces:
-            drop[fc] = True
-    return _submesh(mesh, ~drop)
+    env_planes = []
+    for k, q, n in planes:
+        fk = np.flatnonzero(on_plane & (fp[:, 0] == k))
+        if len(fk) == 0:
+            continue
+        centres = V[mesh.faces[fk]].mean(1)
+        reg = _plane_regions(centres, cfg.env_region_gap)
+        env_k = np.zeros(len(mesh.faces), bool)
+        for r in np.unique(reg):
+            fr = fk[reg == r]
+            if len(fr) < cfg.min_env_region_faces or _touches(V[np.unique(mesh.faces[fr])], crop, cfg.env_touch):
+                env_k[fr] = True
+        drop |= env_k
+        if env_k.any():
+            env_planes.append((q, n, cKDTree(centres[env_k[fk]])))
+    rest = _submesh(mesh, ~drop)
+    if len(rest.faces) == 0 or not env_planes:
+        return rest
+    # what is left lying flat within the slab amid an environment region is its noise (a
+    # floor seen at a grazing angle through a doorway: bumps whose normals are off)
+    labels = trimesh.graph.connected_component_labels(rest.face_adjacency, node_count=len(rest.faces))
+    vlab = np.full(len(rest.vertices), -1)
+    vlab[rest.faces.ravel()] = np.repeat(labels, 3)
+    flat = np.zeros(labels.max() + 1, bool)
+    area = np.bincount(labels, weights=rest.area_faces)
+    for q, n, tree in env_planes:
+        near = np.abs((rest.vertices - q) @ n) < cfg.env_slab
+        near &= tree.query(rest.vertices, distance_upper_bound=cfg.env_region_gap)[0] < np.inf
+        off = np.bincount(vlab[~near & (vlab >= 0)], minlength=len(flat)) > 0
+        # facing along the plane on the whole (not an object's vertical strip just above the floor)
+        facing = np.bincount(labels, weights=rest.area_faces * np.abs(rest.face_normals @ n)) > 0.5 * area
+        flat |= ~off & facing
+    return _submesh(rest, ~flat[labels])
 
 
 def _axis_segments(parts, meshes: dict, reach: float) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -350,6 +468,80 @@ def _segment_distance(P: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return np.linalg.norm(P - (a + s[:, None] * ab), axis=1)
 
 
+def _attached_components(mesh: trimesh.Trimesh, attached: Callable[[np.ndarray], bool],
+                         cfg: MeshingConfig) -> trimesh.Trimesh:
+    """The base's components: those of area >= ``speck_area`` that ``attached(vertices)``
+    accepts (near a moving part or a rotating part's axis), then, repeatedly, those within
+    ``link_distance`` of a component already kept (a chair's star leg that the TSDF splits
+    off the hub, a shelf seen apart from the side it rests on); of these the ones of area
+    >= ``min_component_fraction`` x the largest's or >= ``solid_component_area``."""
+    if len(mesh.faces) == 0:
+        return mesh
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    areas = np.bincount(labels, weights=mesh.area_faces)
+    vlab = np.full(len(mesh.vertices), -1)
+    vlab[mesh.faces.ravel()] = np.repeat(labels, 3)
+    V = np.asarray(mesh.vertices)
+    comps = np.flatnonzero(areas >= cfg.speck_area)
+    kept = np.zeros(len(areas), bool)
+    kept[[c for c in comps if attached(V[vlab == c])]] = True
+    pending = np.zeros(len(areas), bool)
+    pending[comps] = True
+    pending &= ~kept
+    new = kept.copy()
+    while new.any() and pending.any():
+        tree = cKDTree(V[new[vlab] & (vlab >= 0)])
+        cand = pending[vlab] & (vlab >= 0)
+        d, _ = tree.query(V[cand], distance_upper_bound=cfg.link_distance)
+        new = np.zeros(len(areas), bool)
+        new[np.unique(vlab[cand][np.isfinite(d)])] = True
+        new &= pending
+        kept |= new
+        pending &= ~new
+    if not kept.any():
+        return trimesh.Trimesh()
+    ks = np.flatnonzero(kept)
+    ks = ks[areas[ks] >= min(cfg.min_component_fraction * areas[ks].max(), cfg.solid_component_area)]
+    return _submesh(mesh, np.isin(labels, ks))
+
+
+def _mesh_base(static_views: list[LinkView], parts, meshes: dict, swept: np.ndarray,
+               cfg: MeshingConfig) -> trimesh.Trimesh:
+    """The static base: static views cropped to the swept box + ``crop_margin``, fused,
+    environment planes removed (:func:`_remove_env_planes`), attached components kept
+    (:func:`_attached_components`); while the kept base reaches a side of the crop box
+    (``crop_grow_vertices`` within two voxels of it: the object goes on past it, like a
+    fridge's back or a desk's legs), that side moves out by ``crop_margin`` and the base is meshed again (at most
+    ``crop_grow_steps`` times)."""
+    swept_lo, swept_hi = swept.min(0), swept.max(0)
+    lo, hi = swept_lo - cfg.crop_margin, swept_hi + cfg.crop_margin
+    moving = cKDTree(np.vstack([meshes[p.id].vertices for p in parts if len(meshes[p.id].vertices)]))
+    axes = _axis_segments(parts, meshes, cfg.axis_reach)
+    vs = cfg.voxel_size
+
+    def attached(P):
+        d, _ = moving.query(P, distance_upper_bound=cfg.attach_distance)
+        if np.isfinite(d).any():
+            return True
+        return any(bool((_segment_distance(P, a, b) < cfg.attach_distance).any()) for a, b in axes)
+
+    for step in range(cfg.crop_grow_steps + 1):
+        m = fuse(_crop_views(static_views, lo, hi), vs, cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold,
+                 cfg.block_count)
+        m = _remove_env_planes(m, swept_lo, swept_hi, cfg, (lo, hi), cfg.ransac_seed)
+        m = _attached_components(m, attached, cfg)
+        if len(m.faces) == 0 or step == cfg.crop_grow_steps:
+            break
+        Vb = np.asarray(m.vertices)
+        grow_lo = np.count_nonzero(Vb <= lo + 2 * vs, axis=0) >= cfg.crop_grow_vertices
+        grow_hi = np.count_nonzero(Vb >= hi - 2 * vs, axis=0) >= cfg.crop_grow_vertices
+        if not (grow_lo.any() or grow_hi.any()):
+            break
+        log.debug("base reaches the crop box (%s, %s): growing it", grow_lo, grow_hi)
+        lo, hi = lo - grow_lo * cfg.crop_margin, hi + grow_hi * cfg.crop_margin
+    return m
+
+
 def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: MeshingConfig | None = None,
                with_scene: bool = False) -> dict:
     """World-frame meshes at frame 0: ``{0: base, k: part k, 'scene': environment}``
@@ -369,23 +561,7 @@ def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: Mesh
         out["scene"] = mesh_from_views(views[0], cfg, voxel_size=cfg.scene_voxel_size,
                                        face_budget=cfg.scene_face_budget)
     if swept:
-        allp = np.vstack(swept)
-        lo, hi = allp.min(0) - cfg.crop_margin, allp.max(0) + cfg.crop_margin
-        moving = cKDTree(np.vstack([out[p.id].vertices for p in parts if len(out[p.id].vertices)]))
-        axes = _axis_segments(parts, out, cfg.axis_reach)
-        vs = cfg.voxel_size
-        m = fuse(_crop_views(views[0], lo, hi), vs, cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold,
-                 cfg.block_count)
-        m = _remove_env_planes(m, allp.min(0), allp.max(0), cfg)
-
-        def attached(comp):
-            d, _ = moving.query(comp.vertices, distance_upper_bound=cfg.attach_distance)
-            if np.isfinite(d).any():
-                return True
-            return any(bool((_segment_distance(comp.vertices, a, b) < cfg.attach_distance).any()) for a, b in axes)
-
-        m = keep_components(m, cfg.min_component_fraction, attached, cfg.solid_component_area, cfg.speck_area)
-        out[0] = simplify(m, cfg.face_budget)
+        out[0] = simplify(_mesh_base(views[0], parts, out, np.vstack(swept), cfg), cfg.face_budget)
     else:
         out[0] = mesh_from_views(views[0], cfg)
     return out

@@ -9,7 +9,8 @@ from dataclasses import asdict, dataclass, field
 @dataclass
 class ReplayConfig:
     iou_mean_min: float = 0.90  # per moving link, mean over the frames where it is visible
-    iou_frame_min: float = 0.60  # per moving link, worst single frame
+    iou_frame_min: float = 0.75  # per moving link, worst single frame (boundary-tolerant IoU) ...
+    boundary_tol_px: int = 1  # ... disagreement within this many pixels of the other mask is excused
     depth_median_max_m: float = 0.02  # median |render - capture| depth on the link's pixels
     min_pixels: int = 20  # frames where mask and render both have fewer pixels are skipped
     # a rendered link pixel is "occluded by something outside the asset" (room, furniture,

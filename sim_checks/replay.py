@@ -9,6 +9,11 @@ Per moving link (the link carrying part k's geometry) and frame:
   both; they are counted in ``occluded_fraction``. Frames where both the mask and the
   render have fewer than ``min_pixels`` are skipped (part out of view).
 - median |render - capture| depth on the pixels both call part k.
+- for the worst-frame criterion, the IoU with a ``boundary_tol_px`` tolerance: pixels that
+  only one side calls part k but that lie within that many pixels of the other side's mask
+  count as neither agreement nor error. A door seen edge-on is a sliver a few pixels wide,
+  where the one-pixel disagreement between two rasterisations (the simulator's render and
+  the label maps) alone halves the plain IoU; the mean criterion keeps the plain IoU.
 The base: masks do not separate "object static" from the room, so no IoU is defined;
 its depth agreement is the median |render - capture| depth on rendered base pixels that
 the mask calls static (occluded pixels, as above, left out).
@@ -37,6 +42,7 @@ class LinkTrack:
     role: str
     part_id: int | None
     iou: list = field(default_factory=list)  # per frame, None where skipped
+    iou_tol: list = field(default_factory=list)  # per frame, with the boundary tolerance
     depth_med: list = field(default_factory=list)  # per frame, None where no pixels
     occluded: list = field(default_factory=list)  # per frame fraction of rendered pixels
     depth_diffs: list = field(default_factory=list)  # pooled |diff| samples (float32 arrays)
@@ -46,11 +52,14 @@ class LinkTrack:
         pooled = np.concatenate(self.depth_diffs) if self.depth_diffs else np.zeros(0)
         out = {"role": self.role, "part_id": self.part_id}
         if self.role == "part":
-            worst = int(np.nanargmin([np.nan if v is None else v for v in self.iou])) if ious else None
+            tol = np.array([np.nan if v is None else v for v in self.iou_tol], float)
+            worst = int(np.nanargmin(tol)) if ious else None
             out.update({
                 "iou_mean": float(np.mean(ious)) if ious else None,
-                "iou_min": float(np.min(ious)) if ious else None,
+                "iou_min": float(tol[worst]) if ious else None,  # boundary-tolerant, see the module doc
                 "worst_frame": worst,
+                "iou_min_strict": float(np.min(ious)) if ious else None,
+                "iou_tol_per_frame": [None if v is None else round(float(v), 4) for v in self.iou_tol],
                 "frames_compared": len(ious),
                 "iou_per_frame": [None if v is None else round(float(v), 4) for v in self.iou],
             })
@@ -62,6 +71,20 @@ class LinkTrack:
             "occluded_fraction_mean": float(np.mean(self.occluded)) if self.occluded else None,
         })
         return out
+
+
+def tolerant_iou(pred: np.ndarray, gt: np.ndarray, tol_px: int) -> float:
+    """IoU of two [H, W] bool masks where pixels claimed by one side only but within
+    ``tol_px`` (chessboard distance) of the other side's mask are left out of the union."""
+    from scipy import ndimage
+
+    inter = pred & gt
+    if tol_px <= 0:
+        return float(inter.sum() / max((pred | gt).sum(), 1))
+    st = np.ones((2 * tol_px + 1, 2 * tol_px + 1), bool)
+    near_gt, near_pred = ndimage.binary_dilation(gt, st), ndimage.binary_dilation(pred, st)
+    excused = (pred & ~gt & near_gt) | (gt & ~pred & near_pred)
+    return float(inter.sum() / max(((pred | gt) & ~excused).sum(), 1))
 
 
 def joint_parts(asset: AssetInfo, art: MjArticulation) -> dict[str, int]:
@@ -123,8 +146,10 @@ def replay(asset: AssetInfo, obs: Observations, cfg: ReplayConfig, want_video: b
                 if tk.role == "part":
                     if pe.sum() < cfg.min_pixels and gt.sum() < cfg.min_pixels:
                         tk.iou.append(None)
+                        tk.iou_tol.append(None)
                     else:
                         tk.iou.append(float((pe & gt).sum() / max((pe | gt).sum(), 1)))
+                        tk.iou_tol.append(tolerant_iou(pe, gt, cfg.boundary_tol_px))
                 both = pe & gt & valid_c if has_depth else None
                 if has_depth and both.sum() > 0:
                     diff = np.abs(depth_r[both] - depth_c[both]).astype(np.float32)

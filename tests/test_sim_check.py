@@ -195,3 +195,24 @@ def test_exported_sample_passes(tmp_path):
     for name, s in rep["replay"]["links"].items():
         if s["role"] == "part":
             assert s["iou_mean"] >= 0.9, (name, s["iou_mean"])
+
+
+def test_tolerant_iou_forgives_one_pixel_on_slivers_only():
+    """A 3-px-wide sliver (a door seen edge-on) shifted by 1 px: plain IoU 0.5, with the
+    1-px boundary tolerance 1.0; shifted by 3 px they share nothing (0 either way); a
+    render 1 px short of a wide mask on each side keeps a tolerant IoU of 1, one 2 px short
+    on each side is 1 px per side beyond the tolerance (30 / 32)."""
+    from sim_checks.replay import tolerant_iou
+
+    def bar(x0, w, h=60):
+        m = np.zeros((80, 80), bool)
+        m[10:10 + h, x0:x0 + w] = True
+        return m
+
+    g = bar(20, 3)
+    assert abs(tolerant_iou(bar(21, 3), g, 0) - 0.5) < 1e-9
+    assert tolerant_iou(bar(21, 3), g, 1) == 1.0
+    assert tolerant_iou(bar(23, 3), g, 1) == 0.0
+    wide = bar(20, 34)
+    assert tolerant_iou(bar(21, 32), wide, 1) == 1.0
+    assert abs(tolerant_iou(bar(22, 30), wide, 1) - 30 / 32) < 1e-9

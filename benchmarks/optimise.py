@@ -1,6 +1,8 @@
 """Optimisation benchmark from ground-truth initial states: true masks as segmentation,
 true axes perturbed by --perturb degrees and --offset metres, zero joint values, true-motion
-tracks. Prints axis error before/after per part, types, pitch and time per iteration.
+tracks. Prints axis error before/after per part, types, pitch, time per iteration and the
+evidence of the type decision (the fraction of the part's loss that its rotation, its
+translation and its whole motion explain at iter_judge; a component needs >= explain_min).
 
     python benchmarks/optimise.py CAPTURE [CAPTURE ...] [--preset fast] [--iterations N]
         [--perturb 10] [--offset 0.02] [--no-rend-loss --no-normal-loss --no-motion-loss]
@@ -10,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import time
-
-import numpy as np
 
 
 def main() -> None:
@@ -36,7 +36,8 @@ def main() -> None:
     if a.iterations:
         kw["iterations"] = a.iterations
     cfg = preset(a.preset, **kw)
-    print(f"{'scene':<28}{'part':>5} {'type':>8} {'AE0':>6} {'AE':>6} {'PE0':>6} {'PE':>6} pitch(gt)   s/iter")
+    print(f"{'scene':<28}{'part':>5} {'type':>8} {'AE0':>6} {'AE':>6} {'PE0':>6} {'PE':>6} pitch(gt)        s/iter"
+          "  expl R / T / motion")
     for path in a.captures:
         cap = load_transforms(path)
         parts, labels, tracks, gt = gt_state(cap, a.perturb, a.offset)
@@ -48,8 +49,10 @@ def main() -> None:
             p0 = parts[k - 1]
             ae0 = axis_angle_deg(p0.direction, g["axis_direction"])
             pe0 = 100 * line_distance(p0.point, p0.direction, g["axis_point"], g["axis_direction"])
+            ev = res.stats.get("judge", {}).get(str(k), {})
+            expl = " / ".join(f"{ev[x]:.2f}" for x in ("R", "T", "motion")) if ev else "-"
             if k not in res.kept:
-                print(f"{cap.root.name:<28}{k:>5} {g['motion_type'] + '->-':>8} {ae0:6.2f}  pruned")
+                print(f"{cap.root.name:<28}{k:>5} {g['motion_type'] + '->-':>8} {ae0:6.2f}  pruned  {expl}")
                 continue
             pm = res.parts[res.kept.index(k)]
             ae = axis_angle_deg(pm.direction, g["axis_direction"])
@@ -57,9 +60,8 @@ def main() -> None:
             pe_s = f"{pe0:6.2f} {pe:6.2f}" if g["motion_type"] != "T" else f"{'-':>6} {'-':>6}"
             pitch = f"{pm.pitch:.4f}({g['pitch']:.4f})" if g.get("pitch") and pm.pitch else str(pm.pitch)
             print(f"{cap.root.name:<28}{k:>5} {g['motion_type'] + '->' + pm.motion_type:>8} {ae0:6.2f} {ae:6.2f} "
-                  f"{pe_s} {pitch:<16} {res.timing['iter_s']:.3f}")
+                  f"{pe_s} {pitch:<16} {res.timing['iter_s']:.3f}   {expl}")
         print(f"  {cap.root.name}: {dt:.1f} s, {res.stats}")
-    _ = np
 
 
 if __name__ == "__main__":

@@ -54,14 +54,16 @@ def test_classify_rule_and_pitch():
     assert judge(0 * phi, 0.1 * phi, 0.3, 0.05 * np.pi, 0.1) == "T"
     assert judge(phi, 0.1 * phi, 0.3, 0.05 * np.pi, 0.1) == "RT"
     assert judge(0.1 * phi, 0.01 * phi, 0.3, 0.05 * np.pi, 0.1) is None  # 0.1 rad < 0.157, 1 cm < 3 cm
-    # the decision also needs each large component to explain >= 10 % of the loss left without it
+    # the decision also needs each large component to explain >= 20 % of the loss left without it
     ev = {"R": 0.5, "T": 0.4, "motion": 0.6}
-    assert decide(phi, 0.1 * phi, 0.3, ev, 0.05 * np.pi, 0.1, 0.1) == "RT"
-    assert decide(phi, 0.1 * phi, 0.3, ev | {"T": 0.01}, 0.05 * np.pi, 0.1, 0.1) == "R"  # a spurious slide
-    assert decide(phi, 0.1 * phi, 0.3, ev | {"R": -0.05}, 0.05 * np.pi, 0.1, 0.1) == "T"
-    assert decide(0.1 * phi, 0.1 * phi, 0.3, ev, 0.05 * np.pi, 0.1, 0.1) == "T"  # rotation too small
-    assert decide(0 * phi, 0.1 * phi, 0.3, ev | {"motion": -0.3}, 0.05 * np.pi, 0.1, 0.1) is None  # static drift
-    assert decide(phi, 0.1 * phi, 0.3, {"R": 0.05, "T": 0.08, "motion": 0.5}, 0.05 * np.pi, 0.1, 0.1) == "T"
+    rule = (0.05 * np.pi, 0.1, 0.2)
+    assert decide(phi, 0.1 * phi, 0.3, ev, *rule) == "RT"
+    assert decide(phi, 0.1 * phi, 0.3, ev | {"T": 0.1}, *rule) == "R"  # a spurious slide
+    assert decide(phi, 0.1 * phi, 0.3, ev | {"R": -0.05}, *rule) == "T"
+    assert decide(0.1 * phi, 0.1 * phi, 0.3, ev, *rule) == "T"  # rotation too small
+    assert decide(0 * phi, 0.1 * phi, 0.3, ev | {"motion": -0.3}, *rule) is None  # static drift
+    assert decide(0 * phi, 0.1 * phi, 0.3, ev | {"motion": 0.1}, *rule) is None
+    assert decide(phi, 0.1 * phi, 0.3, {"R": 0.05, "T": 0.15, "motion": 0.5}, *rule) == "T"
     p, rms = fit_pitch(phi, 0.06 * phi, 0.1, 0.01)
     assert p == pytest.approx(0.06, abs=1e-9) and rms < 1e-9
     alpha = np.r_[np.zeros(5), np.linspace(0, 0.2, 5)]  # turns first, then slides: cylindrical
@@ -111,7 +113,8 @@ def test_zero_joints_prune_static_part_and_classify(synth_capture):
     slide direction under 3 deg (from 10; see the previous test); the door's final angle
     within 0.1 rad of the truth. The box's drift (it may pass alpha_min) explains none of its
     loss (its tracks are static), the door's slide none of the door's, the drawer's
-    rotation none of the drawer's: under 5 % each, against over 30 % for the true motions."""
+    rotation none of the drawer's: under 5 % each (measured -31 %, -0.3 %, 0.4 %), against
+    over 30 % for the true motions (76 %, 51 %); the decision needs 20 %."""
     _, res, gt = _run(synth_capture("cabinet", **TINY), box=(4, 4, 24, 20), iterations=600, iter_judge=200)
     ev = res.stats["judge"]
     assert ev["3"]["motion"] < 0.05 and ev["1"]["T"] < 0.05 and ev["2"]["R"] < 0.05, ev
@@ -129,11 +132,12 @@ def test_zero_joints_prune_static_part_and_classify(synth_capture):
 
 def test_liftchair_is_helical_rt(synth_capture):
     """Lift chair (turns and rises, coupled): RT with the true pitch within 15 %; its rotation and
-    its rise each explain over 20 % of the loss left without them (0.54 and 0.39 measured)."""
+    its rise each explain over 30 % of the loss left without them (0.54 and 0.39 measured; the
+    decision needs 0.2)."""
     _, res, gt = _run(synth_capture("liftchair", **TINY), iterations=500, iter_judge=250)
     (pm,) = res.parts
     assert pm.motion_type == "RT"
     ev = res.stats["judge"]["1"]
-    assert ev["R"] > 0.2 and ev["T"] > 0.2, ev  # both components explain the chair's loss
+    assert ev["R"] > 0.3 and ev["T"] > 0.3, ev  # both components explain the chair's loss
     assert pm.pitch is not None and pm.pitch == pytest.approx(gt[1]["pitch"], rel=0.15)
     assert axis_angle_deg(pm.direction, gt[1]["axis_direction"]) < 3.0

@@ -157,30 +157,31 @@ def test_ground_truth_meshing_chamfer_drawer_links(tmp_path_factory):
         assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (p.id, r)
 
 
-def test_ground_truth_meshing_liftchair_base_not_empty(tmp_path_factory):
-    """Lift chair (seat turns and rises on the column): the seat is within 1 cm Chamfer and
-    the static base (star base + column, whose contact with the seat hides inside the
-    seat's tube) is found through the seat's axis: non-empty, accurate to 5 mm, and
-    covering the observed base to within 3 cm on average (one star leg whose join to the hub
-    the TSDF splits off is still missed)."""
+def test_ground_truth_meshing_liftchair_base(tmp_path_factory):
+    """Lift chair (seat turns and rises on the column): the seat and the static base (star
+    base + column, whose contact with the seat hides inside the seat's tube, found through
+    the seat's axis) are within 1 cm Chamfer and accurate to 5 mm; the star leg seen only
+    at its tip, 11 cm from the hub, is kept as it stands on the floor under the seat
+    (completeness was 2.4 cm without it)."""
     from video2sim.meshing import ground_truth_link_errors
 
     cap, parts, gt, meshes = _synth_meshes(tmp_path_factory, "liftchair")
     errs = ground_truth_link_errors(cap, parts, gt, meshes)
-    seat = parts[0].id
-    assert errs[seat]["chamfer"] <= 0.01 and errs[seat]["accuracy"] <= 0.005, errs[seat]
     assert len(meshes[0].faces) > 1000
-    assert errs[0]["accuracy"] <= 0.005 and errs[0]["completeness"] <= 0.03, errs[0]
+    for k, r in errs.items():
+        assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (k, r)
 
 
-@pytest.mark.parametrize("category", ["door", "faucet"])
+@pytest.mark.parametrize("category", ["door", "faucet", "laptop"])
 def test_ground_truth_meshing_base(tmp_path_factory, category):
     """The static base against the object's true static geometry (sensor depth, 40 frames,
     256x192): within 1 cm Chamfer and accurate to 5 mm, as are the moving links. The door:
     its jamb without the wall it stands in, the floor under the swing or the room behind
     (accuracy was 8 cm with them); the faucet: the counter, sink and column it stands on,
     a finite plane wider than the lever that is not the room's (completeness was 21 cm
-    without it)."""
+    without it); the laptop: its desk, legs included (seen only below the desk's shadow,
+    kept as they stand on the floor under it; completeness was 21 cm without the desk,
+    4 cm without the legs)."""
     from video2sim.meshing import ground_truth_link_errors
 
     cap, parts, gt, meshes = _synth_meshes(tmp_path_factory, category)

@@ -56,7 +56,10 @@ class MeshingConfig:
     crop_margin: float = 0.6  # m around the moving parts' swept box, for the base
     attach_distance: float = 0.06  # m: base components this close to a moving part are kept ...
     axis_reach: float = 0.15  # m: ... or this close to a rotating part's axis within reach of its ends ...
-    link_distance: float = 0.015  # m: ... and then those this close to a kept one
+    link_distance: float = 0.015  # m: ... and then those this close to a kept one ...
+    support_touch: float = 0.03  # m: ... or standing on the floor (lowest point this close to it) ...
+    support_height: float = 0.03  # m: ... at least this tall ...
+    support_radius: float = 0.05  # m: ... with the object above its top within this across
     crop_grow_steps: int = 2  # times the crop box may grow where the base reaches it ...
     crop_grow_vertices: int = 20  # ... with at least this many vertices (within two voxels)
     env_overhang: float = 0.1  # m: a plane sticking out this far both sides of the swept box ...
@@ -341,7 +344,9 @@ def _plane_regions(P: np.ndarray, gap: float) -> np.ndarray:
 
 
 def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingConfig,
-                       crop: tuple[np.ndarray, np.ndarray], rng_seed: int = 0) -> trimesh.Trimesh:
+                       crop: tuple[np.ndarray, np.ndarray], rng_seed: int = 0,
+                       planes_out: list | None = None, up: np.ndarray | None = None,
+                       cameras: np.ndarray | None = None) -> trimesh.Trimesh:
     """Drop faces on environment planes (floor, walls).
 
     Planes are found by RANSAC (:func:`_fit_plane`, at most ``max_env_planes``, each
@@ -353,7 +358,10 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
     object's own faces (a cabinet's sides, top, front) stay within the swept box on one
     side at least, and a desk under a laptop or a counter round a faucet (wider than the
     moving parts, but finite) stays inside the crop -- the crop box must therefore hold
-    the whole object, and mesh_links grows it until it does. A room plane takes the faces
+    the whole object, and mesh_links grows it until it does. Given the cameras' ``up``,
+    the lowest plane facing up is the room's floor too when no room plane facing up is
+    lower (a floor seen only behind a desk, in pieces that do not overhang it on both
+    sides). A room plane takes the faces
     parallel to it within ``env_slab`` (a rug on the floor) and the crease where it meets
     another (vertices within ``env_slab`` of both); of its faces, the regions that reach
     the crop boundary, or have fewer than ``min_env_region_faces`` faces, are dropped
@@ -361,7 +369,8 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
     desk stays), and so are components left lying within its slab and within
     ``env_region_gap`` of a dropped region and facing along its normal on the whole
     (the plane's noise: bumps whose normals are off, as on a floor seen at a grazing
-    angle through a doorway)."""
+    angle through a doorway). The room planes (point, normal) are appended to
+    ``planes_out`` when given."""
     V = np.asarray(mesh.vertices)
     if len(V) < 100:
         return mesh
@@ -369,7 +378,7 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
     rng = np.random.default_rng(rng_seed)
     candidate = np.ones(len(V), bool)  # not yet explained by a plane
     plane_of = np.full(len(V), -1)  # room plane per vertex
-    planes = []
+    planes, others = [], []
     thr = cfg.plane_distance_voxels * cfg.voxel_size
     for k in range(cfg.max_env_planes):
         if candidate.sum() < max(100, cfg.min_plane_fraction * len(V)):
@@ -398,7 +407,22 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
             inl = inl | (candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9))
             plane_of[inl] = k
             planes.append((k, q, n))
+        else:
+            q = P.mean(0)
+            others.append((k, q, np.linalg.svd(P - q, full_matrices=False)[2][-1], inl))
         candidate &= ~inl
+    if up is not None and cameras is not None:
+        # the floor is the room's even where the object hides it but for pieces that do not
+        # overhang it on both sides (behind a desk): the lowest plane facing up, if lower
+        # than any room plane facing up
+        ups = [(float(q @ up), k, q, n, inl) for k, q, n, inl in others if _facing_up(q, n, cameras, up)]
+        room_up = [float(q @ up) for _, q, n in planes if _facing_up(q, n, cameras, up)]
+        if ups and (not room_up or min(ups)[0] < min(room_up)):
+            _, k, q, n, inl = min(ups, key=lambda u: u[0])
+            inl = inl | (candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9))
+            plane_of[inl] = k
+            planes.append((k, q, n))
+            candidate &= ~inl
     if len(planes) >= 2:
         # the rounded crease where two such planes meet (floor and wall) is on neither by
         # its normals, but within the slab of both: it goes with the nearer
@@ -406,6 +430,8 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
         dist = np.stack([np.abs((V[free] - q) @ n) for _, q, n in planes], axis=1)
         crease = np.count_nonzero(dist < cfg.env_slab, axis=1) >= 2
         plane_of[free[crease]] = np.array([k for k, _, _ in planes])[np.argmin(dist[crease], axis=1)]
+    if planes_out is not None:
+        planes_out.extend((q, n) for _, q, n in planes)
     fp = plane_of[mesh.faces]
     on_plane = np.all(fp >= 0, axis=1)  # a face across a crease goes with its first vertex's plane
     if not on_plane.any():
@@ -469,12 +495,14 @@ def _segment_distance(P: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
 
 
 def _attached_components(mesh: trimesh.Trimesh, attached: Callable[[np.ndarray], bool],
-                         cfg: MeshingConfig) -> trimesh.Trimesh:
+                         cfg: MeshingConfig,
+                         supports: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> trimesh.Trimesh:
     """The base's components: those of area >= ``speck_area`` that ``attached(vertices)``
     accepts (near a moving part or a rotating part's axis), then, repeatedly, those within
-    ``link_distance`` of a component already kept (a chair's star leg that the TSDF splits
-    off the hub, a shelf seen apart from the side it rests on); of these the ones of area
-    >= ``min_component_fraction`` x the largest's or >= ``solid_component_area``."""
+    ``link_distance`` of a component already kept (a shelf seen apart from the side it
+    rests on); then those that ``supports(vertices, kept vertices)`` accepts (legs whose
+    join to what they hold up is never seen) and what links to them; of all these the
+    ones of area >= ``min_component_fraction`` x the largest's or >= ``solid_component_area``."""
     if len(mesh.faces) == 0:
         return mesh
     labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
@@ -488,16 +516,26 @@ def _attached_components(mesh: trimesh.Trimesh, attached: Callable[[np.ndarray],
     pending = np.zeros(len(areas), bool)
     pending[comps] = True
     pending &= ~kept
-    new = kept.copy()
-    while new.any() and pending.any():
-        tree = cKDTree(V[new[vlab] & (vlab >= 0)])
-        cand = pending[vlab] & (vlab >= 0)
-        d, _ = tree.query(V[cand], distance_upper_bound=cfg.link_distance)
+
+    def link(new):
+        while new.any() and pending.any():
+            tree = cKDTree(V[new[vlab] & (vlab >= 0)])
+            cand = pending[vlab] & (vlab >= 0)
+            d, _ = tree.query(V[cand], distance_upper_bound=cfg.link_distance)
+            new = np.zeros(len(areas), bool)
+            new[np.unique(vlab[cand][np.isfinite(d)])] = True
+            new &= pending
+            kept[new] = True
+            pending[new] = False
+
+    link(kept.copy())
+    if supports is not None and kept.any() and pending.any():
+        K = V[kept[vlab] & (vlab >= 0)]
         new = np.zeros(len(areas), bool)
-        new[np.unique(vlab[cand][np.isfinite(d)])] = True
-        new &= pending
-        kept |= new
-        pending &= ~new
+        new[[c for c in np.flatnonzero(pending) if supports(V[vlab == c], K)]] = True
+        kept[new] = True
+        pending[new] = False
+        link(new)
     if not kept.any():
         return trimesh.Trimesh()
     ks = np.flatnonzero(kept)
@@ -505,8 +543,45 @@ def _attached_components(mesh: trimesh.Trimesh, attached: Callable[[np.ndarray],
     return _submesh(mesh, np.isin(labels, ks))
 
 
+def _facing_up(q: np.ndarray, n: np.ndarray, cameras: np.ndarray, up: np.ndarray) -> bool:
+    """The plane's normal, turned towards the cameras, is within ~35 deg of ``up``."""
+    n = n if float(np.mean((cameras - q) @ n)) > 0 else -n
+    return float(n @ up) > np.cos(np.radians(35))
+
+
+def _floor(planes: list, cameras: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The room plane that is the floor: the lowest whose normal (turned towards the
+    cameras) is within ~35 deg of ``up`` (the cameras' mean up axis: hand-held videos keep
+    them nearly upright); normal returned upwards."""
+    best = None
+    for q, n in planes:
+        if _facing_up(q, n, cameras, up) and (best is None or float(q @ up) < float(best[0] @ up)):
+            best = (q, n if float(n @ up) > 0 else -n)
+    return best
+
+
+def _supports(P: np.ndarray, K: np.ndarray, floor, cfg: MeshingConfig) -> bool:
+    """A component stands on the floor under the object: its lowest point within
+    ``support_touch`` of the floor, at least ``support_height`` tall, and its top below
+    some of ``K`` (the kept base and the moving parts) within ``support_radius`` across
+    (a desk's legs under its top, a chair's star leg under its seat: the hidden joins
+    leave them apart from what they hold up)."""
+    q, n = floor
+    h = (P - q) @ n
+    if h.min() > cfg.support_touch or h.max() - h.min() < cfg.support_height:
+        return False
+    top = P[h >= h.max() - 0.01]
+    hk = (K - q) @ n
+    above = K[hk > h.max() + 0.01]
+    if len(above) == 0:
+        return False
+    flat = lambda X: X - np.outer((X - q) @ n, n)  # noqa: E731 (projection onto the floor)
+    d, _ = cKDTree(flat(above)).query(flat(top), distance_upper_bound=cfg.support_radius)
+    return bool(np.isfinite(d).any())
+
+
 def _mesh_base(static_views: list[LinkView], parts, meshes: dict, swept: np.ndarray,
-               cfg: MeshingConfig) -> trimesh.Trimesh:
+               cfg: MeshingConfig, c2w_cv: np.ndarray | None = None) -> trimesh.Trimesh:
     """The static base: static views cropped to the swept box + ``crop_margin``, fused,
     environment planes removed (:func:`_remove_env_planes`), attached components kept
     (:func:`_attached_components`); while the kept base reaches a side of the crop box
@@ -515,9 +590,15 @@ def _mesh_base(static_views: list[LinkView], parts, meshes: dict, swept: np.ndar
     ``crop_grow_steps`` times)."""
     swept_lo, swept_hi = swept.min(0), swept.max(0)
     lo, hi = swept_lo - cfg.crop_margin, swept_hi + cfg.crop_margin
-    moving = cKDTree(np.vstack([meshes[p.id].vertices for p in parts if len(meshes[p.id].vertices)]))
+    moving_v = np.vstack([meshes[p.id].vertices for p in parts if len(meshes[p.id].vertices)])
+    moving = cKDTree(moving_v)
     axes = _axis_segments(parts, meshes, cfg.axis_reach)
     vs = cfg.voxel_size
+    cameras = up = None
+    if c2w_cv is not None and len(c2w_cv):
+        cameras = c2w_cv[:, :3, 3]
+        up = -c2w_cv[:, :3, 1].mean(0)  # OpenCV cameras: y points down the image
+        up = up / max(float(np.linalg.norm(up)), 1e-9)
 
     def attached(P):
         d, _ = moving.query(P, distance_upper_bound=cfg.attach_distance)
@@ -528,8 +609,23 @@ def _mesh_base(static_views: list[LinkView], parts, meshes: dict, swept: np.ndar
     for step in range(cfg.crop_grow_steps + 1):
         m = fuse(_crop_views(static_views, lo, hi), vs, cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold,
                  cfg.block_count)
-        m = _remove_env_planes(m, swept_lo, swept_hi, cfg, (lo, hi), cfg.ransac_seed)
-        m = _attached_components(m, attached, cfg)
+        planes: list = []
+        m = _remove_env_planes(m, swept_lo, swept_hi, cfg, (lo, hi), cfg.ransac_seed, planes, up, cameras)
+        floor = None
+        if up is not None:
+            floor = _floor(planes, cameras, up)
+            i = int(np.argmax(np.abs(up)))
+            if floor is None and abs(up[i]) > np.cos(np.radians(35)):
+                # no floor inside the crop yet: legs cut off by its bottom face are kept
+                # (standing on it), so that the box grows down to the floor
+                n = np.zeros(3)
+                n[i] = np.sign(up[i])
+                floor = (lo if up[i] > 0 else hi), n
+        supports = None
+        if floor is not None:
+            def supports(P, K, floor=floor):
+                return _supports(P, np.vstack([K, moving_v]), floor, cfg)
+        m = _attached_components(m, attached, cfg, supports)
         if len(m.faces) == 0 or step == cfg.crop_grow_steps:
             break
         Vb = np.asarray(m.vertices)
@@ -561,7 +657,8 @@ def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: Mesh
         out["scene"] = mesh_from_views(views[0], cfg, voxel_size=cfg.scene_voxel_size,
                                        face_budget=cfg.scene_face_budget)
     if swept:
-        out[0] = simplify(_mesh_base(views[0], parts, out, np.vstack(swept), cfg), cfg.face_budget)
+        out[0] = simplify(_mesh_base(views[0], parts, out, np.vstack(swept), cfg, capture.c2w_cv[frames]),
+                          cfg.face_budget)
     else:
         out[0] = mesh_from_views(views[0], cfg)
     return out

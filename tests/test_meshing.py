@@ -170,6 +170,48 @@ def test_ground_truth_meshing_liftchair_base(tmp_path_factory):
     assert len(meshes[0].faces) > 1000
     for k, r in errs.items():
         assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (k, r)
+    # the seat's silhouette, posed by its true motion and seen past the meshed base, covers
+    # its true mask (the replay check wants mean IoU >= 0.9; a seat one pixel short all
+    # round, its rim without sensor depth, scored 0.82-0.92)
+    import open3d as o3d
+
+    seat = parts[0]
+    ious = []
+    for t in (0, 20, 39):
+        scene = o3d.t.geometry.RaycastingScene()
+        moved = meshes[seat.id].copy().apply_transform(seat.transform(t))
+        sid = scene.add_triangles(o3d.core.Tensor(moved.vertices.astype(np.float32)),
+                                  o3d.core.Tensor(moved.faces.astype(np.uint32)))
+        scene.add_triangles(o3d.core.Tensor(meshes[0].vertices.astype(np.float32)),
+                            o3d.core.Tensor(meshes[0].faces.astype(np.uint32)))
+        v, u = np.mgrid[0:cap.height, 0:cap.width] + 0.5
+        K, c2w = cap.K, cap.c2w_cv[t]
+        d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) @ c2w[:3, :3].T
+        rays = np.concatenate([np.broadcast_to(c2w[:3, 3], d.shape), d], -1).astype(np.float32)
+        hit = scene.cast_rays(o3d.core.Tensor(rays))["geometry_ids"].numpy() == sid
+        mask = cap.gt_mask(t) == seat.id
+        ious.append((hit & mask).sum() / (hit | mask).sum())
+    assert min(ious) >= 0.92, ious
+
+
+def test_fill_rim_gives_a_links_edge_pixels_its_depth():
+    """A 1-pixel ring without depth round a square (as a depth sensor leaves it at a depth
+    edge) is filled with the square's depth inside the square's mask; nothing is filled
+    outside the mask, nor where the valid neighbours disagree (a depth edge inside it)."""
+    from video2sim.meshing import fill_rim
+
+    depth = np.zeros((20, 20), np.float32)
+    depth[6:14, 6:14] = 1.0
+    depth[6:14, 13] = 2.0  # a step inside the square
+    depth[6, :] = depth[13, :] = depth[:, 6] = 0  # its rim has no depth
+    depth[7:13, 12] = 0  # the pixels between the two depths neither
+    mask = np.zeros((20, 20), bool)
+    mask[6:14, 6:14] = True
+    out = fill_rim(depth, mask, 0.04)
+    assert np.allclose(out[6, 7:12], 1.0) and np.allclose(out[7:12, 6], 1.0)
+    assert np.all(out[~mask] == 0)
+    assert np.all(out[7:13, 12] == 0)  # valid neighbours 1.0 and 2.0 disagree
+    assert np.all(out[depth > 0] == 0)  # valid pixels are left alone
 
 
 @pytest.mark.parametrize("category", ["door", "faucet", "laptop"])

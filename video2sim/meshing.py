@@ -46,7 +46,8 @@ class MeshingConfig:
     trunc_voxels: float = 4.0  # TSDF truncation in voxels
     depth_max: float = 5.0  # m, farther pixels are ignored
     max_views: int = 60  # frames used (evenly subsampled)
-    mask_erode_px: int = 1  # drop mixed pixels on label borders
+    mask_erode_px: int = 1  # drop mixed pixels on label borders ...
+    fill_rim: bool = True  # ... but give a link's pixels without depth their neighbours' (fill_rim)
     edge_threshold: float = 0.04  # relative depth jump that marks a flying pixel
     weight_threshold: float = 1.5  # min fused observations for a surface voxel
     face_budget: int = 20_000  # per link after simplification
@@ -224,6 +225,31 @@ def clean_depth(depth: np.ndarray, edge_threshold: float) -> np.ndarray:
     return d
 
 
+def fill_rim(depth: np.ndarray, mask: np.ndarray, edge_threshold: float) -> np.ndarray:
+    """Pixels of ``mask`` without depth whose valid 4-neighbours in ``mask`` agree (within
+    ``edge_threshold`` x depth), filled with their mean; 0 elsewhere. A depth sensor drops
+    the pixels on both sides of a depth edge, so a link's outermost pixel ring has no depth
+    in any frame and the fused link would come out a pixel short all round (the lift
+    chair's seat: replay IoU 0.89 with the true seat mesh at 1.0); the label map still
+    says the ring is the link's, at about its neighbours' depth."""
+    h, w = depth.shape
+    d = np.where(mask & (depth > 0), depth, 0).astype(np.float32)
+    pad = np.pad(d, 1)
+    s = np.zeros_like(d)
+    c = np.zeros_like(d)
+    lo = np.full_like(d, np.inf)
+    hi = np.zeros_like(d)
+    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        nb = pad[dy:dy + h, dx:dx + w]
+        ok = nb > 0
+        s += np.where(ok, nb, 0)
+        c += ok
+        lo = np.where(ok, np.minimum(lo, nb), lo)
+        hi = np.maximum(hi, nb)
+    fill = mask & (depth <= 0) & (c > 0) & (hi - lo <= edge_threshold * np.where(c > 0, lo, 1))
+    return np.where(fill, s / np.maximum(c, 1), 0).astype(np.float32)
+
+
 def capture_link_views(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: MeshingConfig,
                        frames: np.ndarray | None = None) -> dict[int, list[LinkView]]:
     """Per link id (0 = static) the masked views of every used frame, moving links'
@@ -245,16 +271,21 @@ def capture_link_views(capture, parts, labels_fn: Callable[[int], np.ndarray], c
         img = capture.image(int(t))
         lab = labels_fn(int(t))
         for k in views:
-            mask = lab == k
+            full = lab == k
+            mask = full
             if cfg.mask_erode_px:
                 mask = ndimage.binary_erosion(mask, st, iterations=cfg.mask_erode_px)
-            if not mask.any():
+            dk = np.where(mask, depth, 0).astype(np.float32)
+            if cfg.fill_rim:
+                rim = fill_rim(depth, full, cfg.edge_threshold)
+                dk = np.where(rim > 0, rim, dk)
+            if not np.any(dk > 0):
                 continue
             pose = c2w[t]
             if k:
                 part = next(p for p in parts if p.id == k)
                 pose = np.linalg.inv(part.transform(int(t))) @ pose
-            views[k].append(LinkView(np.where(mask, depth, 0).astype(np.float32), capture.K, pose, img))
+            views[k].append(LinkView(dk, capture.K, pose, img))
     return views
 
 

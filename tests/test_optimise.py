@@ -14,6 +14,7 @@ from video2sim.metrics import axis_angle_deg
 from video2sim.optimise import optimise, preset
 from video2sim.optimise.classify import decide, enclosing_radius, fit_pitch, judge
 from video2sim.optimise.gaussians import depth_normals, load_frames, quat_from_normals
+from video2sim.optimise.losses import motion_loss
 from video2sim.optimise.motion import ScrewMotion, posed
 from video2sim.optimise.testing import gt_state
 
@@ -46,6 +47,12 @@ def test_screw_motion_matches_geometry():
     mu, qu = posed(torch.zeros(2, 3), q0, torch.tensor([1, 1]), {1: m}, 3)
     assert np.allclose(quat_to_rotmat(qu).detach().numpy(), T[:3, :3] @ quat_to_rotmat(q0).numpy(), atol=1e-5)
     assert np.allclose(mu.detach().numpy(), np.tile(T[:3, 3], (2, 1)), atol=1e-5)
+    # motion loss: mean distance; a capped one lets a track 1 m astray add 0.1 m, not 1 m
+    PA = torch.zeros(4, 3)
+    PB = torch.tensor([[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01], [1.0, 0, 0]])
+    eye, zero = torch.eye(3), torch.zeros(3)
+    assert float(motion_loss(eye, zero, PA, PB)) == pytest.approx(1.03 / 4, abs=1e-6)
+    assert float(motion_loss(eye, zero, PA, PB, trunc=0.1)) == pytest.approx(0.13 / 4, abs=1e-6)
 
 
 def test_classify_rule_and_pitch():

@@ -60,6 +60,9 @@ class OptimConfig:
     lr_final_frac: float = 0.1  # learning rates decay exponentially to this fraction
     # motion loss
     motion_points: int = 400  # track correspondences per part and iteration
+    motion_trunc_frac: float | None = 0.5  # x the part's radius: per-point cap of the motion loss (None: off)
+    motion_share_weight: bool = True  # weight a pair's motion loss by the share of the part's tracks valid in
+    # both frames (a handful of surviving, often astray, tracks of a door seen edge-on weigh little)
     # runtime
     device: str = "cpu"
     backend: str = "auto"

@@ -26,9 +26,15 @@ def normal_loss(rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (1.0 - (n * target[valid]).sum(-1).abs()).mean()
 
 
-def motion_loss(R: torch.Tensor, t: torch.Tensor, PA: torch.Tensor, PB: torch.Tensor) -> torch.Tensor:
+def motion_loss(R: torch.Tensor, t: torch.Tensor, PA: torch.Tensor, PB: torch.Tensor,
+                trunc: float | None = None) -> torch.Tensor:
     """||Mat_{A->B} P_A - P_B|| / |P_A| for one part: R [3,3], t [3], corresponding points
-    P_A, P_B [M, 3] (rows valid in both frames)."""
+    P_A, P_B [M, 3] (rows valid in both frames). ``trunc`` (metres): each point's distance is
+    capped there, so that a track that went astray (a correspondence hundreds of mm off, as
+    flow tracks of a door seen edge-on are) adds a constant, not a pull."""
     if len(PA) == 0:
         return R.sum() * 0.0
-    return (PA @ R.T + t - PB).norm(dim=-1).mean()
+    d = (PA @ R.T + t - PB).norm(dim=-1)
+    if trunc is not None:
+        d = d.clamp_max(trunc)
+    return d.mean()

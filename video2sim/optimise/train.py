@@ -125,10 +125,11 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             if k not in motions:
                 continue
             both = (ok[:, a] & ok[:, b]).nonzero().squeeze(1)
+            share = len(both) / max(1, len(ok)) if cfg.motion_share_weight else 1.0
             if len(both) > cfg.motion_points:
                 both = both[torch.randperm(len(both), device=dev)[: cfg.motion_points]]
             R, t = relative(motions[k], int(a), int(b))
-            l_m = l_m + motion_loss(R, t, Xt[both, a], Xt[both, b])
+            l_m = l_m + share * motion_loss(R, t, Xt[both, a], Xt[both, b], _trunc(cfg, radius[k]))
         loss = cfg.lambda_rend * l_r + cfg.lambda_normal * l_n + cfg.lambda_motion * l_m
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -159,6 +160,11 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     return OptimResult(result_parts, kept, scene, history, judged, timing, stats)
 
 
+def _trunc(cfg: OptimConfig, radius: float) -> float | None:
+    """The motion loss' per-point cap for a part of enclosing radius ``radius``."""
+    return None if cfg.motion_trunc_frac is None else cfg.motion_trunc_frac * radius
+
+
 def _pixel_loss(out: dict, img: torch.Tensor, nrm: torch.Tensor, cfg: OptimConfig) -> torch.Tensor:
     """Per-pixel training loss [H, W] without the (windowed) D-SSIM term, scaled so that its
     sum is the frame's contribution to lambda_rend L_rend + lambda_normal L_normal."""
@@ -173,7 +179,7 @@ def _pixel_loss(out: dict, img: torch.Tensor, nrm: torch.Tensor, cfg: OptimConfi
 
 
 @torch.no_grad()
-def explained(scene: GaussianScene, motions: dict, data: dict, cfg: OptimConfig) -> dict:
+def explained(scene: GaussianScene, motions: dict, radius: dict, data: dict, cfg: OptimConfig) -> dict:
     """How much of each part's loss its screw components explain (the evidence of the
     motion-type decision, paper Sec. 4.4-4.5): every part is re-evaluated with its rotation,
     its translation, and both switched off (same axis and joint values otherwise), on up to
@@ -198,8 +204,9 @@ def explained(scene: GaussianScene, motions: dict, data: dict, cfg: OptimConfig)
             return 0.0
         Xt, ok = data["trk"][k]
         both = (ok[:, 0] & ok[:, f]).nonzero().squeeze(1)
+        share = len(both) / max(1, len(ok)) if cfg.motion_share_weight else 1.0
         R, t = relative(m, 0, int(f))
-        return float(cfg.lambda_motion * motion_loss(R, t, Xt[both, 0], Xt[both, f]))
+        return float(cfg.lambda_motion * share * motion_loss(R, t, Xt[both, 0], Xt[both, f], _trunc(cfg, radius[k])))
 
     full = {}
     for f in frames:
@@ -230,7 +237,7 @@ def explained(scene: GaussianScene, motions: dict, data: dict, cfg: OptimConfig)
 def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig, data: dict, stats: dict) -> dict:
     """Classify every part; prune non-moving ones into GS^0; T drops rotation, R translation."""
     out = {}
-    ev = explained(scene, motions, data, cfg)
+    ev = explained(scene, motions, radius, data, cfg)
     stats["judge"] = {}
     for k in list(motions):
         m = motions[k]

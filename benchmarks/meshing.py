@@ -17,6 +17,7 @@ compared with the true frame-0 geometry of ground_truth.json (``mesh`` per part,
     python benchmarks/meshing.py                          # all categories, ~3-4 min on 2 cores
     python benchmarks/meshing.py --categories cabinet drawer --frames 20 --size 128x96
     python benchmarks/meshing.py --json out.json
+    python benchmarks/meshing.py --compare before.json     # before -> after per link (from --json rows)
 """
 
 from __future__ import annotations
@@ -70,6 +71,24 @@ def run(categories, frames, size, seed, depth, work: Path, limit_cm: float = 1.0
     return rows
 
 
+def compare(before: list[dict], after: list[dict], limit_cm: float = 1.0) -> None:
+    """Per link present in both: chamfer / accuracy / completeness (cm), before -> after."""
+    old = {(r["category"], r["id"]): r for r in before}
+    print(f"\n{'category':11s} {'link':12s} {'chamfer (cm)':>16s} {'accuracy (cm)':>16s} {'completeness (cm)':>18s}")
+    n_old = n_new = n = 0
+    for r in after:
+        b = old.get((r["category"], r["id"]))
+        if b is None:
+            continue
+        n += 1
+        n_old += b["chamfer_cm"] <= limit_cm
+        n_new += r["chamfer_cm"] <= limit_cm
+        cells = [f"{b[k]:7.3f} ->{r[k]:7.3f}" for k in ("chamfer_cm", "accuracy_cm", "completeness_cm")]
+        flag = "  > 1 cm" if r["chamfer_cm"] > limit_cm else ""
+        print(f"{r['category']:11s} {r['link']:12s} {cells[0]:>16s} {cells[1]:>16s} {cells[2]:>18s}{flag}")
+    print(f"{n_old}/{n} -> {n_new}/{n} links within {limit_cm} cm Chamfer")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--categories", nargs="+", default=list(CATEGORIES), choices=list(CATEGORIES))
@@ -78,12 +97,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--depth", default="sensor", choices=["exact", "sensor", "mono"])
     ap.add_argument("--json", type=Path, help="also write the rows here")
+    ap.add_argument("--compare", type=Path, help="rows of an earlier run (--json) to print before -> after")
     args = ap.parse_args()
     size = tuple(int(x) for x in args.size.lower().split("x"))
     with tempfile.TemporaryDirectory(prefix="v2s_meshbench_") as tmp:
         rows = run(args.categories, args.frames, size, args.seed, args.depth, Path(tmp))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
+    if args.compare:
+        compare(json.loads(args.compare.read_text()), rows)
 
 
 if __name__ == "__main__":

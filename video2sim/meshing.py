@@ -527,12 +527,15 @@ def _segment_distance(P: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
 
 def _attached_components(mesh: trimesh.Trimesh, attached: Callable[[np.ndarray], bool],
                          cfg: MeshingConfig,
-                         supports: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> trimesh.Trimesh:
+                         supports: Callable[[np.ndarray, np.ndarray], bool] | None = None,
+                         enclosing: np.ndarray | None = None) -> trimesh.Trimesh:
     """The base's components: those of area >= ``speck_area`` that ``attached(vertices)``
     accepts (near a moving part or a rotating part's axis), then, repeatedly, those within
     ``link_distance`` of a component already kept (a shelf seen apart from the side it
     rests on); then those that ``supports(vertices, kept vertices)`` accepts (legs whose
-    join to what they hold up is never seen) and what links to them; of all these the
+    join to what they hold up is never seen) and what links to them; then those inside
+    (within a voxel) the convex hull of the kept ones and the ``enclosing`` points (the
+    moving parts), and what links to them; of all these the
     ones of area >= ``min_component_fraction`` x the largest's or >= ``solid_component_area``."""
     if len(mesh.faces) == 0:
         return mesh
@@ -567,6 +570,25 @@ def _attached_components(mesh: trimesh.Trimesh, attached: Callable[[np.ndarray],
         kept[new] = True
         pending[new] = False
         link(new)
+    if enclosing is not None and kept.any() and pending.any():
+        # inside the convex hull of the object (kept base and moving parts): its interior,
+        # seen through an opening but apart from the carcass (a cupboard's back wall
+        # behind an opened door, its joins to the sides hidden)
+        from scipy.spatial import ConvexHull, QhullError
+
+        try:
+            hull = ConvexHull(np.vstack([V[kept[vlab] & (vlab >= 0)], enclosing]))
+        except QhullError:
+            hull = None
+        if hull is not None:
+            E = hull.equations
+            new = np.zeros(len(areas), bool)
+            for c in np.flatnonzero(pending):
+                P = V[vlab == c]
+                new[c] = bool(np.all(P @ E[:, :3].T + E[:, 3] <= cfg.voxel_size))
+            kept[new] = True
+            pending[new] = False
+            link(new)
     if not kept.any():
         return trimesh.Trimesh()
     ks = np.flatnonzero(kept)
@@ -656,7 +678,7 @@ def _mesh_base(static_views: list[LinkView], parts, meshes: dict, swept: np.ndar
         if floor is not None:
             def supports(P, K, floor=floor):
                 return _supports(P, np.vstack([K, moving_v]), floor, cfg)
-        m = _attached_components(m, attached, cfg, supports)
+        m = _attached_components(m, attached, cfg, supports, moving_v)
         if len(m.faces) == 0 or step == cfg.crop_grow_steps:
             break
         Vb = np.asarray(m.vertices)

@@ -177,3 +177,44 @@ def test_validate_rejects_broken_models(model):
     m.joint("lift_slide").mimic.joint = "nope"
     with pytest.raises(ModelError, match="mimics"):
         m.validate()
+
+
+def test_two_sided_visual_is_seen_from_behind_in_mujoco(tmp_path):
+    """An open sheet (a door fused from its front only) is invisible from behind in MuJoCo
+    (back faces are culled); two_sided doubles it with reversed winding on its own vertices
+    (opposite normals), so both sides render the same area; a closed box is kept as is."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+    import trimesh
+
+    from video2sim.articulation import two_sided
+
+    # a slightly bulged square (MuJoCo refuses coplanar meshes), faces wound towards +x
+    sheet = trimesh.Trimesh([[0, -0.5, -0.5], [0, 0.5, -0.5], [0, 0.5, 0.5], [0, -0.5, 0.5], [0.05, 0, 0]],
+                            [[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    both = two_sided(sheet)
+    assert len(both.faces) == 8 and len(both.vertices) == 10
+    assert np.allclose(both.face_normals[:4], -both.face_normals[4:])
+    box = trimesh.creation.box()
+    assert two_sided(box) is box
+
+    def pixels(mesh, cam_x):
+        path = tmp_path / f"m{len(mesh.faces)}.obj"  # one file per mesh: MuJoCo caches meshes by path
+        mesh.export(path)
+        xml = f"""<mujoco><asset><mesh name="m" file="{path}" inertia="shell"/></asset>
+        <worldbody><light pos="0 0 3"/><geom type="mesh" mesh="m" rgba="1 0 0 1"/>
+        <camera name="c" pos="{cam_x} 0 0" xyaxes="0 {1 if cam_x > 0 else -1} 0 0 0 1"/></worldbody></mujoco>"""
+        m = mujoco.MjModel.from_xml_string(xml)
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        with mujoco.Renderer(m, 64, 64) as r:
+            r.enable_segmentation_rendering()
+            r.update_scene(d, camera="c")
+            seg = r.render()
+        return int((seg[..., 0] >= 0).sum())  # pixels showing the geom
+
+    front, back = pixels(sheet, 2.0), pixels(sheet, -2.0)
+    assert front > 500 and back == 0  # the culling this guards against
+    assert pixels(both, 2.0) == front and abs(pixels(both, -2.0) - front) <= 0.02 * front

@@ -480,7 +480,7 @@ def build_model(
         if world_mesh is not None and len(world_mesh.faces):
             m = world_mesh.copy()
             m.apply_transform(np.linalg.inv(pose0))
-            lk.visual = m
+            lk.visual = two_sided(m)
             lk.collision = decompose(m, collision)
             if role != "base" and lk.collision:
                 lk.inertial = inertial_from_pieces(lk.collision, build.density, min_mass=build.min_mass)
@@ -554,6 +554,25 @@ def build_model(
         j.effort = max(build.effort, 3.0 * 9.81 * mass * lever)
     model.validate()
     return model
+
+
+def two_sided(mesh):
+    """The visual mesh of a link fused from one side (a door seen only from the front) is an
+    open sheet; simulators' renderers cull back faces (MuJoCo does), so the part would vanish
+    when seen from behind. Open meshes get every face a second time with the opposite
+    winding, on vertices of their own (so each side keeps its outward normal and colour);
+    watertight meshes are returned as they are."""
+    import trimesh
+
+    if len(mesh.faces) == 0 or mesh.is_watertight:
+        return mesh
+    n = len(mesh.vertices)
+    out = trimesh.Trimesh(np.vstack([mesh.vertices, mesh.vertices]),
+                          np.vstack([mesh.faces, mesh.faces[:, ::-1] + n]), process=False)
+    vc = getattr(mesh.visual, "vertex_colors", None)
+    if mesh.visual.kind == "vertex" and vc is not None and len(vc) == n:
+        out.visual.vertex_colors = np.vstack([vc, vc])
+    return out
 
 
 def box_inertial(mass: float, size) -> Inertial:

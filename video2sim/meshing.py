@@ -392,9 +392,9 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
     the whole object, and mesh_links grows it until it does. Given the cameras' ``up``,
     the lowest plane facing up is the room's floor too when no room plane facing up is
     lower (a floor seen only behind a desk, in pieces that do not overhang it on both
-    sides). A room plane takes the faces
-    parallel to it within ``env_slab`` (a rug on the floor) and the crease where it meets
-    another (vertices within ``env_slab`` of both); of its faces, the regions that reach
+    sides). A room plane takes the faces parallel to it within ``env_slab`` (a rug on the
+    floor) and the crease where it meets another (vertices within ``env_slab`` of both);
+    of its faces, the regions that reach
     the crop boundary, or have fewer than ``min_env_region_faces`` faces, are dropped
     (a side table as high as the laptop's desk, 20 cm off it, is another region: the
     desk stays), and so are components left lying within its slab and within
@@ -780,7 +780,15 @@ def ground_truth_link_errors(capture, parts, gt: dict, meshes: dict, n: int = 10
     and completeness (m) of ``meshes`` (as :func:`mesh_links` returns them) against the
     true frame-0 geometry, completeness over the true surface that some frame observed
     (:func:`observed_points` with the capture's depth and label maps, ``tol``), plus the
-    number of observed points and the observed share of the true surface."""
+    number of observed points and the observed share of the true surface.
+
+    The base's reference is ``static_mesh``: the static geometry of the synthetic object
+    itself -- a cabinet's carcass, a door's jamb, and what the object is built on (a
+    laptop's desk with its legs, a faucet's counter, sink and column) -- and never the
+    room (``scene_mesh``: floor, walls, rug, pictures, the furniture beside it, the room
+    behind a door), which a base must not contain: room surfaces in the base count
+    against its accuracy (their distance to the object), and object surfaces the base
+    misses (a desk's legs, a fridge's back) against its completeness."""
     root = capture.root
     res = {}
     for k, m in meshes.items():

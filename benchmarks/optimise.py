@@ -61,7 +61,7 @@ def main() -> None:
             pitch = f"{pm.pitch:.4f}({g['pitch']:.4f})" if g.get("pitch") and pm.pitch else str(pm.pitch)
             print(f"{cap.root.name:<28}{k:>5} {g['motion_type'] + '->' + pm.motion_type:>8} {ae0:6.2f} {ae:6.2f} "
                   f"{pe_s} {pitch:<16} {res.timing['iter_s']:.3f}   {expl}")
-        print(f"  {cap.root.name}: {dt:.1f} s, {res.stats}")
+        print(f"  {cap.root.name}: {dt:.1f} s, {({k: v for k, v in res.stats.items() if k != 'judge'})}")
 
 
 if __name__ == "__main__":

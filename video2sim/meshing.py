@@ -298,6 +298,18 @@ def _crop_views(views: list[LinkView], lo: np.ndarray, hi: np.ndarray) -> list[L
     return out
 
 
+def _band(P: np.ndarray, NP: np.ndarray, q: np.ndarray, n: np.ndarray, t: float) -> np.ndarray:
+    """[M] bool: points P [M, 3] within ``t`` of the plane (q, n) whose normals NP [M, 3] are
+    within ~25 deg of n."""
+    return (np.abs((P - q) @ n) < t) & (np.abs(NP @ n) > 0.9)
+
+
+def _lsq_plane(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane (centroid [3], unit normal [3]) of points P [M, 3]."""
+    q = P.mean(0)
+    return q, np.linalg.svd(P - q, full_matrices=False)[2][-1]
+
+
 def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, rng, iterations: int = 300,
                pairs: int = 4):
     """Normal-guided three-point RANSAC: per seed vertex, ``pairs`` planes through it and
@@ -311,14 +323,10 @@ def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, 
     idx = np.flatnonzero(candidate)
     sample = idx if len(idx) <= 20_000 else rng.choice(idx, 20_000, replace=False)
     S, SN = V[sample], N[sample]
-
-    def band(q, n, t, pts=V, nrm=N):
-        return (np.abs((pts - q) @ n) < t) & (np.abs(nrm @ n) > 0.9)
-
     best, best_count = None, 0
     for i in rng.choice(len(S), min(iterations, len(S)), replace=False):
         q0, n0 = S[i], SN[i]
-        rough = np.flatnonzero(band(q0, n0, 4 * thr, S, SN))
+        rough = np.flatnonzero(_band(S, SN, q0, n0, 4 * thr))
         if len(rough) < 3:
             continue
         for _ in range(pairs):
@@ -330,19 +338,18 @@ def _fit_plane(V: np.ndarray, N: np.ndarray, candidate: np.ndarray, thr: float, 
             n = n / nn
             if abs(float(n @ n0)) < 0.9:
                 continue
-            count = np.count_nonzero(band(q0, n, 0.5 * thr, S, SN))
+            count = np.count_nonzero(_band(S, SN, q0, n, 0.5 * thr))
             if count > best_count:
                 best, best_count = (q0, n), count
     if best is None:
         return np.zeros(len(V), bool)
     q, n = best
     for t in (0.5 * thr, 0.25 * thr):
-        inl = candidate & band(q, n, t)
+        inl = candidate & _band(V, N, q, n, t)
         if inl.sum() < 3:
             break
-        q = V[inl].mean(0)
-        n = np.linalg.svd(V[inl] - q, full_matrices=False)[2][-1]
-    return candidate & band(q, n, thr)
+        q, n = _lsq_plane(V[inl])
+    return candidate & _band(V, N, q, n, thr)
 
 
 def _overhangs(P: np.ndarray, swept_lo, swept_hi, cfg: MeshingConfig) -> bool:
@@ -429,18 +436,14 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
             # mm off it (a rug on the floor) would otherwise be left as a remnant smaller
             # than min_plane_fraction; the plane is refitted to the whole slab, as a fit
             # across two wide layers tilts (its far ends would leave the slab)
-            q = P.mean(0)
-            n = np.linalg.svd(P - q, full_matrices=False)[2][-1]
+            q, n = _lsq_plane(P)
             for _ in range(2):
-                slab = candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9)
-                q = V[slab].mean(0)
-                n = np.linalg.svd(V[slab] - q, full_matrices=False)[2][-1]
-            inl = inl | (candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9))
+                q, n = _lsq_plane(V[candidate & _band(V, N, q, n, cfg.env_slab)])
+            inl = inl | (candidate & _band(V, N, q, n, cfg.env_slab))
             plane_of[inl] = k
             planes.append((k, q, n))
         else:
-            q = P.mean(0)
-            others.append((k, q, np.linalg.svd(P - q, full_matrices=False)[2][-1], inl))
+            others.append((k, *_lsq_plane(P), inl))
         candidate &= ~inl
     if up is not None and cameras is not None:
         # the floor is the room's even where the object hides it but for pieces that do not
@@ -450,7 +453,7 @@ def _remove_env_planes(mesh: trimesh.Trimesh, swept_lo, swept_hi, cfg: MeshingCo
         room_up = [float(q @ up) for _, q, n in planes if _facing_up(q, n, cameras, up)]
         if ups and (not room_up or min(ups)[0] < min(room_up)):
             _, k, q, n, inl = min(ups, key=lambda u: u[0])
-            inl = inl | (candidate & (np.abs((V - q) @ n) < cfg.env_slab) & (np.abs(N @ n) > 0.9))
+            inl = inl | (candidate & _band(V, N, q, n, cfg.env_slab))
             plane_of[inl] = k
             planes.append((k, q, n))
             candidate &= ~inl

@@ -16,7 +16,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 from pathlib import Path
 
 import numpy as np
@@ -28,12 +27,6 @@ GREEN = (20, 170, 60)  # translation axes
 MAX_FRAMES = 24  # frames shown in the segmentation strip
 
 
-def _png_uri(img: np.ndarray) -> str:
-    buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG", optimize=True)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
-
-
 def _jpeg_uri(img: np.ndarray, quality: int = 85) -> str:
     buf = io.BytesIO()
     Image.fromarray(img).save(buf, format="JPEG", quality=quality)
@@ -41,27 +34,32 @@ def _jpeg_uri(img: np.ndarray, quality: int = 85) -> str:
 
 
 def _read_json(path: Path) -> dict | list | None:
-    return json.loads(path.read_text()) if path.exists() else None
+    """The JSON file ``path``, or None if a stage did not write it."""
+    from video2sim.errors import read_json
+
+    return read_json(path, "rerun `video2sim run` with --force") if path.exists() else None
 
 
 # --------------------------------------------------------------------------- axis arrows
 
 
-def part_anchor(cap, labels0: np.ndarray, part_id: int) -> np.ndarray | None:
-    """[K, 3] world points of the part's valid depth pixels in frame 0 (None if too few)."""
+def part_points(cap, depth0: np.ndarray, labels0: np.ndarray, part_id: int) -> np.ndarray | None:
+    """[K, 3] world points of the part's valid pixels of frame 0's depth [H, W] and labels
+    [H, W] (None if fewer than 5)."""
     from video2sim.geometry import backproject
 
-    m = (labels0 == part_id) & (cap.depth(0) > 0)
+    m = (labels0 == part_id) & (depth0 > 0)
     if m.sum() < 5:
         return None
-    return backproject(cap.depth(0), cap.K_of(0), cap.c2w_cv[0])[m]
+    return backproject(depth0, cap.K_of(0), cap.c2w_cv[0])[m]
 
 
 def axis_arrows(part: dict, points: np.ndarray, t: int) -> list[tuple[np.ndarray, np.ndarray, tuple]]:
     """World-frame arrows (start [3], end [3], colour) for one part at frame ``t`` given its
-    frame-0 points [K, 3]: the rotation axis (red) spanning the part's extent along it,
-    through the foot of the part's median point; the translation direction (green) from
-    the part's median point moved to frame t, as long as the observed travel (>= 10 cm)."""
+    frame-0 points [K, 3]: the rotation axis (red), the stretch of the axis line that the
+    part spans (2-98 % of its points projected on it, 10 % margin); the translation
+    direction (green) from the part's median point moved to frame t, as long as the
+    observed travel (at least 10 cm)."""
     d = np.asarray(part["axis_direction"], float)
     d = d / np.linalg.norm(d)
     anchor = np.median(points, axis=0)
@@ -212,7 +210,8 @@ def segmentation_strip(cap, analysis_dir: Path, analysis: dict) -> str:
 
     seg = analysis_dir / "segmentation"
     labels0 = read_label_map(seg / "00000.png")
-    anchors = {int(p["id"]): part_anchor(cap, labels0, int(p["id"])) for p in analysis.get("parts", [])}
+    depth0 = cap.depth(0)
+    anchors = {int(p["id"]): part_points(cap, depth0, labels0, int(p["id"])) for p in analysis.get("parts", [])}
     idx = np.unique(np.linspace(0, cap.num_frames - 1, min(MAX_FRAMES, cap.num_frames)).round().astype(int))
     cells = []
     for t in idx:
@@ -268,7 +267,7 @@ def write_report(run_dir: str | Path, capture_dir: str | Path, run_state: dict |
     run_dir = Path(run_dir)
     analysis_dir, asset = run_dir / "analysis", run_dir / "asset"
     cap = load_transforms(capture_dir)
-    analysis = json.loads((analysis_dir / "analysis.json").read_text())
+    analysis = _read_json(analysis_dir / "analysis.json")
     sim_check = _read_json(asset / "sim_check.json")
     asset_json = _read_json(asset / "asset.json") or {}
     history = _read_json(analysis_dir / "losses.json") or []
@@ -284,11 +283,10 @@ def write_report(run_dir: str | Path, capture_dir: str | Path, run_state: dict |
     thumbs = "".join(f'<figure class="frame"><img src="{_jpeg_uri(cap.image(int(t)))}" alt="input {t}">'
                      f"<figcaption>frame {t}</figcaption></figure>"
                      for t in np.unique(np.linspace(0, cap.num_frames - 1, 6).round().astype(int)))
-    files = [(name, asset / name) for name in (asset_json.get("formats") or {}).values()]
-    files += [("asset.json", asset / "asset.json"), ("sim_check.json", asset / "sim_check.json"),
-              ("analysis.json", analysis_dir / "analysis.json")]
-    file_links = "".join(f'<li><a class="asset-file" href="{html.escape(str(p.relative_to(run_dir)))}">'
-                         f"{html.escape(str(p.relative_to(run_dir)))}</a></li>" for _, p in files if p.exists())
+    files = [asset / name for name in (asset_json.get("formats") or {}).values()]
+    files += [asset / "asset.json", asset / "sim_check.json", analysis_dir / "analysis.json"]
+    rels = [html.escape(str(p.relative_to(run_dir))) for p in files if p.exists()]
+    file_links = "".join(f'<li><a class="asset-file" href="{r}">{r}</a></li>' for r in rels)
     gt_note = ""
     if gt_eval:
         gt_note = (f"<p>Scored against the capture's ground truth ({html.escape(gt_eval['category'])}): "

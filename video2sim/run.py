@@ -136,7 +136,7 @@ class RunResult:
 def run_pipeline(input_path: str | Path, out: str | Path, opts: RunOptions | None = None, force: bool = False,
                  log: Callable[[str], None] = print) -> RunResult:
     """Every stage for ``input_path`` into ``out``; see the module docstring."""
-    from video2sim.loaders import _fingerprint, detect_kind, open_capture
+    from video2sim.loaders import detect_kind, input_fingerprint, open_capture
 
     opts = opts or RunOptions()
     src = Path(input_path)
@@ -161,7 +161,7 @@ def run_pipeline(input_path: str | Path, out: str | Path, opts: RunOptions | Non
     analysis, asset, report = out / "analysis", out / "asset", out / "report.html"
 
     keys = {}
-    keys["analyze"] = _hash("analyze", _fingerprint(src, kind, opts.input_options), opts.init_only, opts.preset,
+    keys["analyze"] = _hash("analyze", input_fingerprint(src, kind, opts.input_options), opts.init_only, opts.preset,
                             opts.device, opts.iterations, opts.flow_model)
     keys["export"] = _hash("export", keys["analyze"], opts.formats, opts.collision)
     keys["check"] = _hash("check", keys["export"], opts.iou_min)

@@ -66,7 +66,7 @@ def detect_kind(path: str | Path) -> str:
                     ".mp4/.mov video or a capture folder")
 
 
-def _fingerprint(src: Path, kind: str, options: dict) -> str:
+def input_fingerprint(src: Path, kind: str, options: dict) -> str:
     h = hashlib.sha1()
     h.update(json.dumps({"src": str(src.resolve()), "kind": kind, "opts": {k: str(v) for k, v in sorted(options.items())}},
                         sort_keys=True).encode())
@@ -102,10 +102,10 @@ def open_capture(path: str | Path, work_dir: str | Path | None = None, kind: str
         return transforms.load(src)
     if work_dir is None:
         raise UserError(f"{src} is a {kind} input and must be converted: pass a work folder (--out) for the result")
-    out = Path(work_dir) / f"{kind}-{src.stem}-{_fingerprint(src, kind, options)}"
+    out = Path(work_dir) / f"{kind}-{src.stem}-{input_fingerprint(src, kind, options)}"
     if not (out / "transforms.json").is_file():
         convert(src, out, kind, **options)
     return transforms.load(out)
 
 
-__all__ = ["KINDS", "Capture", "convert", "detect_kind", "open_capture"]
+__all__ = ["KINDS", "Capture", "convert", "detect_kind", "input_fingerprint", "open_capture"]

@@ -8,7 +8,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -16,18 +15,14 @@ from video2sim.atomic import write_atomically
 from video2sim.capture import Capture, write_label_map
 from video2sim.errors import UserError
 from video2sim.flow import make_flow
-from video2sim.geometry import project
-from video2sim.initialise import AxisConfig, PartMotion, init_part
-from video2sim.screw import apply
-from video2sim.segment import (
-    SegConfig,
-    clean_labels,
-    free_space_evidence,
-    group_rigid,
-    hypothesis_labels,
-    moving_candidates,
+from video2sim.initialise import (
+    AxisConfig,
+    PartMotion,
+    detect_parts,
+    mask_points,
+    refit_dense,
 )
-from video2sim.tracks import chain, depth_at, seed_grid
+from video2sim.segment import SegConfig, frame_labels, label_frames, prune_parts
 
 
 @dataclass
@@ -46,33 +41,6 @@ class InitResult:
     timing: dict
     tracks: dict  # per part id: X0 [M, 3], Xt [M, N, 3] (NaN = invalid) correspondences
     preprocess: dict = field(default_factory=dict)  # e.g. the depth re-alignment summary
-
-
-def _same_motion(a: PartMotion, b: PartMotion, max_deg: float = 5.0, max_dist: float = 0.03,
-                 max_joint: float = 0.15) -> bool:
-    """Two groups that are one part: same type, axis and joint values over the video."""
-    from video2sim.metrics import axis_angle_deg, line_distance
-
-    if a.motion_type != b.motion_type or axis_angle_deg(a.direction, b.direction) > max_deg:
-        return False
-    if a.motion_type in ("R", "RT") and line_distance(a.point, a.direction, b.point, b.direction) > max_dist:
-        return False
-    sign = np.sign(a.direction @ b.direction)
-    return (np.abs(a.phi - sign * b.phi).max() < max_joint) and (np.abs(a.alpha - sign * b.alpha).max() < max_joint / 3)
-
-
-def _merge_duplicates(motions: list[PartMotion], groups: list) -> tuple[list, list]:
-    """Fold groups whose motion duplicates a larger group's (one part split by RANSAC) into it."""
-    order = np.argsort([-len(g.tracks) for g in groups])
-    keep: list[int] = []
-    for i in order:
-        j = next((k for k in keep if _same_motion(motions[k], motions[i])), None)
-        if j is None:
-            keep.append(i)
-        else:
-            groups[j].tracks = np.concatenate([groups[j].tracks, groups[i].tracks])
-    keep.sort()
-    return [motions[k] for k in keep], [groups[k] for k in keep]
 
 
 def _progress(it, desc, enable=True, **kw):
@@ -105,74 +73,24 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
         bw.append(flow(images[i + 1], images[i]))
     t_pre = time.perf_counter()
 
-    # tracks from frame 0, re-anchored to frame 0's appearance (no accumulated drift); where
-    # they die, the parts are followed along their axes by depth (initialise.init_part)
-    tr = chain(fw, bw, depths, cap.K, c2w, {0: seed_grid(depths[0], cfg.track_stride)}, images=images)
-    z0 = depth_at(depths[0], tr.uv[:, 0])
-    cand = moving_candidates(tr, z0, cfg.seg, free_space_evidence(tr, depths, cap.K, c2w, cfg.seg))
-    groups = group_rigid(tr, cand, z0, cfg.seg)
-    motions: list[PartMotion] = []
-    kept = []
+    # tracks from frame 0 (and from the last frame, in the reversed video), re-anchored to the
+    # seed frame's appearance; where they die, parts are followed along their axes by depth
     from video2sim.icp import frame_cloud
 
     clouds = [frame_cloud(d, cap.K, c2w[i]) for i, d in enumerate(depths)]
-    for g in _progress(groups, "axis init", progress):
-        if len(g.T) < 3:
-            continue
-        pm = init_part(tr, g.tracks, g.T, z0, cfg.axis, clouds, cap.K, c2w)
-        if pm.motion_type is None:
-            continue
-        motions.append(pm)
-        kept.append(g)
-    motions, kept = _merge_duplicates(motions, kept)
+    found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, cfg)
     t_init = time.perf_counter()
 
-    # dense labels: frame 0 inside the dilated track footprint, then every frame
-    h, w = depths[0].shape
-    ker = np.ones((2 * cfg.seg.region_dilate_px + 1,) * 2, np.uint8)
-    splat = np.zeros((h, w), np.uint8)
-    for g in kept:
-        uv = np.floor(tr.uv[g.tracks, 0]).astype(int)
-        splat[uv[:, 1], uv[:, 0]] = 1
-    region0 = cv2.dilate(splat, ker) > 0
+    # dense labels: frame 0 near the parts' tracks (false parts pruned), the axes refitted to
+    # every frame's depth from the labelled surface, then every frame
+    found, labs = prune_parts(found, depths, cap.K, c2w, cfg.seg)
+    motions = [refit_dense(f.motion, *mask_points(clouds[f.ref], c2w[f.ref], labs[f.ref] == k), f.ref, clouds, cap.K, c2w)
+               for k, f in enumerate(found, start=1)]
     Ms = [pm.transforms() for pm in motions]
-    # frame-0 labels; a part whose own tracks mostly lose to other hypotheses is not a part
-    while True:
-        lab0 = clean_labels(hypothesis_labels(0, depths, cap.K, c2w, Ms, region0, cfg.seg), len(motions),
-                            cfg.seg.min_part_pixels)
-        support = []
-        for k, g in enumerate(kept, start=1):
-            uv = np.floor(tr.uv[g.tracks, 0]).astype(int)
-            support.append(float(np.mean(lab0[uv[:, 1], uv[:, 0]] == k)))
-        bad = [k for k in range(1, len(motions) + 1)
-               if (lab0 == k).sum() < cfg.seg.min_part_pixels or support[k - 1] < cfg.seg.min_track_support]
-        if not bad:
-            break
-        # drop one part at a time (the least supported): two halves of one part each fall
-        # below the bar while they compete, but the survivor passes once the other is gone
-        worst = min(bad, key=lambda k: (support[k - 1], (lab0 == k).sum()))
-        keep = [k for k in range(1, len(motions) + 1) if k != worst]
-        motions = [motions[k - 1] for k in keep]
-        kept = [kept[k - 1] for k in keep]
-        Ms = [Ms[k - 1] for k in keep]
-    from video2sim.geometry import backproject
-
-    P0 = backproject(depths[0], cap.K, c2w[0])
-    labels = [lab0]
-    for t in _progress(range(1, n), "segmentation", progress):
-        region = np.zeros((h, w), np.uint8)
-        for k, M in enumerate(Ms, start=1):
-            pts = P0[lab0 == k]
-            uv, z = project(apply(M[t], pts), cap.K, c2w[t])
-            ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-            px = np.floor(uv[ok]).astype(int)
-            region[px[:, 1], px[:, 0]] = 1
-            region[lab0 == k] = 1
-        region = cv2.dilate(region, ker) > 0
-        labels.append(clean_labels(hypothesis_labels(t, depths, cap.K, c2w, Ms, region, cfg.seg), len(Ms),
-                                   cfg.seg.min_part_pixels))
+    lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg)
+    labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress), images)
     t_seg = time.perf_counter()
-    track_out = {k: {"X0": tr.xyz[g.tracks, 0], "Xt": tr.xyz[g.tracks]} for k, g in enumerate(kept, start=1)}
+    track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
               "total_s": t_seg - t0}
     return InitResult(motions, labels, timing, track_out, {"depth_alignment": align})

@@ -13,7 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from video2sim.geometry import screw_transform
-from video2sim.screw import apply, fit_axis_to_transforms, motion_type, ransac_rigid, screw_from_transform
+from video2sim.screw import (
+    apply,
+    fit_axis_to_transforms,
+    motion_type,
+    ransac_rigid,
+    screw_from_transform,
+)
 from video2sim.tracks import Tracks
 
 
@@ -138,10 +144,15 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
         src = X0[ok] if ok.sum() <= 2000 else X0[ok][rng.choice(ok.sum(), 2000, replace=False)]
         src_n = _normals_at(clouds[0], K, c2w[0], src)
         last_tracked = max(T)
+        # the part moves on smoothly: a step after the tracks die stays within a few times the
+        # fastest tracked step (a jump is noise on a surface that barely shows in depth)
+        v_phi = np.abs(np.diff(phi[: last_tracked + 1])).max(initial=0.0)
+        v_alpha = np.abs(np.diff(alpha[: last_tracked + 1])).max(initial=0.0)
+        span = (float(np.clip(3 * v_phi, np.radians(3.0), np.radians(25.0))), float(np.clip(3 * v_alpha, 0.01, 0.06)))
         for t in range(last_tracked + 1, n):  # tracks lost: search along the axis
             x_prev = {"R": [phi[t - 1]], "T": [alpha[t - 1]], "RT": [phi[t - 1], alpha[t - 1]]}[mt]
             x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]),
-                                K, c2w[t])
+                                K, c2w[t], span=span)
             if mt in ("R", "RT"):
                 phi[t] = x[0]
             if mt in ("T", "RT"):
@@ -158,3 +169,189 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
         if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()):
             pitch = p
     return PartMotion(mt, d, q, phi, alpha, pitch, radius)
+
+
+def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w) -> float:
+    """Agreement of the part's frame-0 points src [P, 3] (normals src_n [P, 3]) carried by the
+    transforms M [N, 4, 4] with every frame's depth: front-facing points score +1 where the depth
+    agrees and -2 where the frame sees through them; mean per point and frame."""
+    from video2sim.geometry import project
+
+    total = 0.0
+    for t in range(1, len(M)):
+        Q = apply(M[t], src)
+        nQ = src_n @ M[t][:3, :3].T
+        z_img = _depth_of(clouds[t], c2w[t])
+        h, w = z_img.shape
+        uv, z = project(Q, K, c2w[t])
+        px = np.floor(np.nan_to_num(uv, nan=-1.0)).astype(int)
+        ok = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+        ok &= np.einsum("ij,ij->i", nQ, c2w[t][:3, 3] - Q) > 0
+        dz = np.zeros(len(Q))
+        dz[ok] = z_img[px[ok, 1], px[ok, 0]]
+        ok &= dz > 0
+        tol = 0.015 + 0.02 * z
+        total += (ok & (np.abs(dz - z) < tol)).sum() - 2.0 * (ok & (dz > z + tol)).sum()
+    return total / max(1, len(src) * (len(M) - 1))
+
+
+def refit_dense(pm: PartMotion, src: np.ndarray, src_n: np.ndarray, ref: int, clouds, K, c2w, rounds: int = 2,
+                span=(0.1, 0.02), min_points: int = 100) -> PartMotion:
+    """Refit a part's axis and joint values to the depth of every frame from its dense points
+    src [P, 3] (normals src_n [P, 3]) at frame ``ref``, e.g. its label there: alternately
+    re-search each frame's joint value(s) near the current ones along the current axis, then
+    refine the axis (point-to-plane) with the joint values held. The track-based fit sees only
+    the tracked texture; the label covers the whole surface. Kept only if it agrees better with
+    the depth of the video than the motion it starts from."""
+    from video2sim.icp import joint_search, refine_screw
+
+    if len(src) < min_points:
+        return pm
+    M_ref = pm.transforms()[ref]
+    inv = np.linalg.inv(M_ref)
+    src, src_n = apply(inv, src), src_n @ inv[:3, :3].T  # where the motion puts them at frame 0
+    mt = pm.motion_type
+    d, q = pm.direction.copy(), pm.point.copy()
+    phi, alpha = pm.phi.copy(), pm.alpha.copy()
+    n = len(phi)
+    for _ in range(rounds):
+        for t in range(1, n):
+            x_prev = {"R": [phi[t]], "T": [alpha[t]], "RT": [phi[t], alpha[t]]}[mt]
+            x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]), K, c2w[t],
+                                span=span, steps=13, min_gain=0.02)
+            if mt in ("R", "RT"):
+                phi[t] = x[0]
+            if mt in ("T", "RT"):
+                alpha[t] = x[-1]
+        d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
+    main = phi if mt in ("R", "RT") else alpha
+    if main[np.argmax(np.abs(main))] < 0:
+        d, phi, alpha = -d, -phi, -alpha
+    pitch = pm.pitch
+    if mt == "RT" and pitch is not None and np.abs(phi).max() > 1e-6:
+        pitch = float(phi @ alpha / (phi @ phi))
+    new = PartMotion(mt, d, q, phi, alpha, pitch, pm.radius)
+    if _depth_score(src, src_n, new.transforms(), clouds, K, c2w) <= _depth_score(src, src_n, pm.transforms(), clouds, K, c2w):
+        return pm
+    return new
+
+
+def mask_points(cloud, c2w, mask: np.ndarray, max_pts: int = 2000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Frame points [P, 3] and camera-facing normals [P, 3] inside mask [H, W] (valid depth only,
+    at most max_pts, a fixed random subset)."""
+    P, N, valid = cloud
+    sel = mask & valid
+    pts, nrm = P[sel], N[sel].copy()
+    if len(pts) > max_pts:
+        keep = np.random.default_rng(seed).choice(len(pts), max_pts, replace=False)
+        pts, nrm = pts[keep], nrm[keep]
+    flip = np.einsum("ij,ij->i", nrm, c2w[:3, 3] - pts) < 0
+    nrm[flip] *= -1
+    return pts, nrm
+
+
+@dataclass
+class Found:
+    """One part found by the tracks of one seed frame, its motion given in the forward video."""
+
+    motion: PartMotion
+    ref: int  # seed frame of its tracks: 0, or N-1 for a part found in the reversed video
+    uv_ref: np.ndarray  # [G, 2] its tracks' pixels at ref
+    X0: np.ndarray  # [G, 3] its tracks' points carried to frame 0 by the motion (seen there or not)
+    Xt: np.ndarray  # [G, N, 3] its tracks' world points per frame, NaN where not tracked
+
+
+def reverse_motion(pm: PartMotion) -> PartMotion:
+    """A motion found in the time-reversed video (joint values from its frame 0 = our last
+    frame) -> the same screw in the forward video, joint values from our frame 0."""
+    phi, alpha = pm.phi[::-1] - pm.phi[-1], pm.alpha[::-1] - pm.alpha[-1]
+    d = pm.direction
+    main = phi if pm.motion_type in ("R", "RT") else alpha
+    if main[np.argmax(np.abs(main))] < 0:
+        d, phi, alpha = -d, -phi, -alpha
+    return PartMotion(pm.motion_type, d, pm.point, phi, alpha, pm.pitch, pm.radius)
+
+
+def same_motion(a: PartMotion, b: PartMotion, max_deg: float = 5.0, max_dist: float = 0.03,
+                max_joint: float = 0.15) -> bool:
+    """Two motions of one part: same type, axis and joint values over the video."""
+    from video2sim.metrics import axis_angle_deg, line_distance
+
+    if a.motion_type != b.motion_type or axis_angle_deg(a.direction, b.direction) > max_deg:
+        return False
+    if a.motion_type in ("R", "RT") and line_distance(a.point, a.direction, b.point, b.direction) > max_dist:
+        return False
+    sign = np.sign(a.direction @ b.direction)
+    return bool(np.abs(a.phi - sign * b.phi).max() < max_joint and np.abs(a.alpha - sign * b.alpha).max() < max_joint / 3)
+
+
+def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = True) -> list[Found]:
+    """Tracks seeded at frame 0 -> moving candidates -> rigid groups -> one motion each
+    (segment.py, init_part). With ``reverse``, the same on the time-reversed video (tracks
+    seeded at the last frame): a part barely visible at frame 0 (a closed lid seen edge-on, a
+    small lever on holey depth) is found where it is open. Parts found twice keep the forward
+    copy. ``cfg`` is analyze.InitConfig; fw / bw: flows t -> t+1 / t+1 -> t."""
+    from video2sim.segment import free_space_evidence, group_rigid, moving_candidates
+    from video2sim.tracks import chain, depth_at, seed_grid
+
+    n = len(depths)
+    out: list[Found] = []
+    passes = [False, True] if reverse else [False]
+    for rev in passes:
+        if rev:
+            o = np.arange(n)[::-1]
+            ims, dps, cw, cl = [images[i] for i in o], [depths[i] for i in o], c2w[o], [clouds[i] for i in o]
+            f1, f2 = [bw[n - 2 - i] for i in range(n - 1)], [fw[n - 2 - i] for i in range(n - 1)]
+        else:
+            ims, dps, cw, cl, f1, f2 = images, depths, c2w, clouds, fw, bw
+        tr = chain(f1, f2, dps, K, cw, {0: seed_grid(dps[0], cfg.track_stride)}, images=ims)
+        z0 = depth_at(dps[0], tr.uv[:, 0])
+        cand = moving_candidates(tr, z0, cfg.seg, free_space_evidence(tr, dps, K, cw, cfg.seg))
+        found: list[tuple[PartMotion, np.ndarray]] = []
+        for g in group_rigid(tr, cand, z0, cfg.seg):
+            if len(g.T) < 3:
+                continue
+            pm = init_part(tr, g.tracks, g.T, z0, cfg.axis, cl, K, cw)
+            if pm.motion_type is not None:
+                found.append((reverse_motion(pm) if rev else pm, g.tracks))
+        # one part split by RANSAC: fold a group into a larger one with the same motion
+        kept: list[tuple[PartMotion, np.ndarray]] = []
+        for pm, idx in sorted(found, key=lambda f: -len(f[1])):
+            j = next((k for k, (pk, _) in enumerate(kept) if same_motion(pk, pm)), None)
+            if j is None:
+                kept.append((pm, idx))
+            else:
+                kept[j] = (kept[j][0], np.concatenate([kept[j][1], idx]))
+        for pm, idx in kept:
+            Xt = tr.xyz[idx][:, ::-1] if rev else tr.xyz[idx]  # [G, N, 3]
+            X_ref = tr.xyz[idx, 0]
+            X0 = apply(np.linalg.inv(pm.transforms()[n - 1]), X_ref) if rev else X_ref
+            f = Found(pm, n - 1 if rev else 0, tr.uv[idx, 0], X0, Xt)
+            dup = [k for k, g in enumerate(out) if rev and g.ref == 0 and (same_motion(g.motion, pm, 8.0, 0.05, 0.25)
+                                                                          or _same_surface(g, f, n))]
+            if not dup:  # else found forward already: the forward copy is kept
+                out.append(f)
+    return out
+
+
+def _same_surface(a: Found, b: Found, n: int, max_deg: float = 15.0, min_overlap: float = 0.5) -> bool:
+    """Could two found parts be one: overlapping extents at frame 0 (b's points carried there by
+    b's motion), near-parallel axes, and moving in the same frames. Loose on purpose: the two
+    seed frames see different sides of a turning part, and the copy that lost its tracks may
+    have drifted in type or joint values (parts of one cabinet open one after another)."""
+    from video2sim.metrics import axis_angle_deg
+
+    ca, cb = np.nanmedian(a.X0, axis=0), np.nanmedian(b.X0, axis=0)
+    if np.linalg.norm(ca - cb) > max(a.motion.radius, b.motion.radius):
+        return False
+    if axis_angle_deg(a.motion.direction, b.motion.direction) > max_deg:
+        return False
+
+    def opening(pm):  # [N] bool: frames between 10 % and 90 % of the main joint's excursion
+        v = np.abs(pm.phi if pm.motion_type in ("R", "RT") else pm.alpha)
+        top = max(v.max(), 1e-9)
+        t0, t1 = np.argmax(v >= 0.1 * top), np.argmax(v >= 0.9 * top)
+        return (np.arange(len(v)) >= t0) & (np.arange(len(v)) <= t1)
+
+    ma, mb = opening(a.motion), opening(b.motion)
+    return (ma & mb).sum() >= min_overlap * min(ma.sum(), mb.sum())

@@ -300,3 +300,127 @@ def clean_labels(labels: np.ndarray, n_parts: int, min_pixels: int) -> np.ndarra
                 out[cc == c] = k
     return out
 
+
+
+def _footprint(pts: np.ndarray, K: np.ndarray, c2w: np.ndarray, shape) -> np.ndarray:
+    """[H, W] uint8: pixels where world points pts [P, 3] project (in front of the camera)."""
+    from video2sim.geometry import project
+
+    h, w = shape
+    out = np.zeros((h, w), np.uint8)
+    uv, z = project(pts[np.isfinite(pts).all(1)], K, c2w)
+    ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    px = np.floor(uv[ok]).astype(int)
+    out[px[:, 1], px[:, 0]] = 1
+    return out
+
+
+def frame_labels(t: int, X0s: list, motions: list, depths, K, c2w, cfg: SegConfig) -> np.ndarray:
+    """Labels [H, W] of frame t, tested near where each part's frame-0 points X0s[k-1] [G, 3]
+    land under its motion motions[k-1] [N, 4, 4]."""
+    shape = depths[0].shape
+    splat = np.zeros(shape, np.uint8)
+    for X0, M in zip(X0s, motions):
+        splat |= _footprint(apply(M[t], X0), K, c2w[t], shape)
+    region = cv2.dilate(splat, np.ones((2 * cfg.region_dilate_px + 1,) * 2, np.uint8)) > 0
+    return clean_labels(hypothesis_labels(t, depths, K, c2w, motions, region, cfg), len(motions), cfg.min_part_pixels)
+
+
+def prune_parts(found: list, depths, K, c2w, cfg: SegConfig) -> tuple[list, np.ndarray]:
+    """Frame-0 labels of the found parts (initialise.Found), dropping parts whose own tracks
+    mostly lose to other hypotheses in their seed frame (one at a time, the least supported
+    first: two halves of one part each fall below the bar while they compete, but the
+    survivor passes once the other is gone). Returns (kept parts, {seed frame: labels [H, W]})."""
+    found = list(found)
+    while True:
+        Ms = [f.motion.transforms() for f in found]
+        X0s = [f.X0 for f in found]
+        labs = {r: frame_labels(r, X0s, Ms, depths, K, c2w, cfg) for r in sorted({0} | {f.ref for f in found})}
+        support = []
+        for k, f in enumerate(found, start=1):
+            uv = np.floor(f.uv_ref).astype(int)
+            support.append(float(np.mean(labs[f.ref][uv[:, 1], uv[:, 0]] == k)))
+        bad = [k for k in range(1, len(found) + 1)
+               if (labs[found[k - 1].ref] == k).sum() < cfg.min_part_pixels or support[k - 1] < cfg.min_track_support]
+        if not bad:
+            return found, labs
+        worst = min(bad, key=lambda k: (support[k - 1], (labs[found[k - 1].ref] == k).sum()))
+        found = [f for k, f in enumerate(found, start=1) if k != worst]
+
+
+def label_frames(lab0: np.ndarray, X0s: list, motions: list, depths, K, c2w, cfg: SegConfig,
+                 progress=lambda x: x, images=None) -> list:
+    """Label maps [H, W] of every frame: frame 0's labelled points and each part's track points
+    X0s[k-1] [G, 3] (at frame 0), carried by its motion (motions[k-1] [N, 4, 4]), give the region
+    tested in frame t; then pixels without depth are filled (fill_invalid)."""
+    from video2sim.geometry import backproject
+
+    P0 = backproject(depths[0], K, c2w[0])
+    X0s = [np.concatenate([X0, P0[lab0 == k]]) for k, X0 in enumerate(X0s, start=1)]
+    labels = [lab0] + [frame_labels(t, X0s, motions, depths, K, c2w, cfg) for t in progress(range(1, len(depths)))]
+    return fill_invalid(labels, motions, depths, K, c2w, images)
+
+
+def fill_invalid(labels: list, motions: list, depths, K, c2w, images=None, n_src: int = 3) -> list:
+    """Pixels without depth (thin or grazing surfaces, sensor holes) cannot be tested against the
+    hypotheses: give them the part whose surface lands there, the labelled points of a few
+    frames (spread over the video) carried by each part's motion, nearest first."""
+    from video2sim.geometry import backproject, project
+
+    n = len(depths)
+    h, w = depths[0].shape
+    src = np.unique(np.linspace(0, n - 1, n_src).round().astype(int))
+    pts = []  # per part: its labelled points carried to frame 0, [P, 3]
+    for k, M in enumerate(motions, start=1):
+        P = [apply(np.linalg.inv(M[s]), backproject(depths[s], K, c2w[s])[(labels[s] == k) & (depths[s] > 0)]) for s in src]
+        pts.append(np.concatenate(P))
+    out = []
+    for t in range(n):
+        zbuf = np.full(h * w, np.inf)
+        lab = np.zeros(h * w, np.int32)
+        for k, (M, P) in enumerate(zip(motions, pts), start=1):
+            uv, z = project(apply(M[t], P), K, c2w[t])
+            ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            pix = np.floor(uv[ok, 1]).astype(int) * w + np.floor(uv[ok, 0]).astype(int)
+            zk = np.full(h * w, np.inf)
+            np.minimum.at(zk, pix, z[ok])
+            win = zk < zbuf
+            zbuf[win], lab[win] = zk[win], k
+        lab = lab.reshape(h, w)
+        hole = depths[t] <= 0
+        filled = labels[t].copy()
+        filled[hole] = lab[hole]
+        out.append(filled if images is None else _fill_by_colour(filled, hole & (filled == 0), images[t]))
+    return out
+
+
+def _fill_by_colour(labels: np.ndarray, hole: np.ndarray, image: np.ndarray, reach_px: int = 12,
+                    k: int = 8, sigma_px: float = 4.0, sigma_rgb: float = 12.0, max_dist: float = 3.0) -> np.ndarray:
+    """Hole pixels [H, W] bool (no depth) near labelled parts take the majority label of their k
+    nearest valid pixels in (position / sigma_px, colour / sigma_rgb) space — a sensor dropout on a
+    part's surface looks like the surface around it; a hole whose neighbours in that space are far
+    (or mostly static) stays static."""
+    from scipy.spatial import cKDTree
+
+    if not (labels > 0).any():
+        return labels
+    near = cv2.dilate((labels > 0).astype(np.uint8), np.ones((2 * reach_px + 1,) * 2, np.uint8)) > 0
+    q = hole & near
+    ref = ~hole & cv2.dilate(near.astype(np.uint8), np.ones((2 * reach_px + 1,) * 2, np.uint8)) > 0
+    if not q.any() or ref.sum() < k:
+        return labels
+    img = image.astype(np.float64)
+
+    def feats(m):  # [P, 5]
+        y, x = np.nonzero(m)
+        return np.column_stack([x / sigma_px, y / sigma_px, img[y, x] / sigma_rgb])
+
+    dist, idx = cKDTree(feats(ref)).query(feats(q), k=k)
+    lab_ref = labels[ref][idx]  # [Q, k]
+    votes = np.stack([(lab_ref == j).sum(1) for j in range(int(labels.max()) + 1)], 1)
+    best = np.argmax(votes, 1)
+    ok = (best > 0) & (votes[np.arange(len(best)), best] > k // 2) & (dist.mean(1) < max_dist)
+    out = labels.copy()
+    yq, xq = np.nonzero(q)
+    out[yq[ok], xq[ok]] = best[ok]
+    return out

@@ -1,0 +1,42 @@
+"""Parts found in the time-reversed video (tracks seeded at the last frame): the motion
+conversion is exact, and a laptop lid nearly edge-on at frame 0 is found end to end."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from video2sim.initialise import PartMotion, reverse_motion
+from video2sim.metrics import evaluate_scene, summarize
+
+
+def test_reverse_motion_recovers_the_forward_screw():
+    """A screw found in the reversed video has joint values from our last frame; converted, its
+    per-frame transforms equal the forward ones to 1e-9."""
+    n = 12
+    d, q = np.array([0.0, 0.6, 0.8]), np.array([0.3, -0.2, 1.0])
+    phi = np.linspace(0, 1.2, n) ** 2
+    alpha = 0.05 * np.linspace(0, 1, n)
+    fwd = PartMotion("RT", d, q, phi, alpha, None, 0.2)
+    rev = PartMotion("RT", d, q, phi[::-1] - phi[-1], alpha[::-1] - alpha[-1], None, 0.2)
+    got = reverse_motion(rev)
+    assert np.allclose(got.transforms(), fwd.transforms(), atol=1e-9)
+    assert got.phi.max() > 1.0  # opening direction positive
+
+
+def test_lid_closed_at_frame_0_is_found(synth_capture, tmp_path):
+    """Laptop (lid almost closed and edge-on at frame 0, so few tracks seed on it), sensor
+    depth, given poses. Tolerances sit below what this scene measures today (frame-0 IoU 0.44,
+    the lid being a sliver there; AE 3.9 deg, PE 0.02 cm); before the reversed pass the lid was
+    not found at all."""
+    cap = synth_capture("laptop", frames=30, width=160, height=120, depth="sensor", seed=0)
+    proc = subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(cap), "--out", str(tmp_path / "p"),
+                           "--init-only", "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    m = summarize([evaluate_scene(tmp_path / "p", cap)])["Mean"]
+    assert m["TA"] == 1.0 and m["FP"] <= 1
+    assert m["IOU"] >= 0.35
+    assert m["AE"] <= 5.0 and m["PE"] <= 3.0
+    doc = json.loads((tmp_path / "p" / "analysis.json").read_text())
+    assert len(doc["parts"][0]["rotation"]) == 30

@@ -31,6 +31,7 @@ class AxisConfig:
     max_fit_tracks: int = 250
     occam_ratio: float = 1.5  # R or T instead of RT if its track residual (75th percentile) is within this factor
     pitch_rms_frac: float = 0.1  # helical if |alpha - pitch*phi| rms <= this x max|alpha| (and <= 1 cm)
+    max_reverse_area_ratio: float = 0.5  # a part found in the reversed video: its frame-0 / last-frame image area
 
 
 @dataclass
@@ -327,11 +328,26 @@ def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = Tr
             X_ref = tr.xyz[idx, 0]
             X0 = apply(np.linalg.inv(pm.transforms()[n - 1]), X_ref) if rev else X_ref
             f = Found(pm, n - 1 if rev else 0, tr.uv[idx, 0], X0, Xt)
+            if rev and _foreshortening(X0, X_ref, K, c2w, depths[0].shape) > cfg.axis.max_reverse_area_ratio:
+                continue  # frame 0 shows it as well as the last frame: the forward pass had its chance
             dup = [k for k, g in enumerate(out) if rev and g.ref == 0 and (same_motion(g.motion, pm, 8.0, 0.05, 0.25)
                                                                           or _same_surface(g, f, n))]
             if not dup:  # else found forward already: the forward copy is kept
                 out.append(f)
     return out
+
+
+def _foreshortening(X0: np.ndarray, X_ref: np.ndarray, K, c2w, shape) -> float:
+    """Image area of a part at frame 0 (its points X0 [G, 3] there) over its area at the last
+    frame (X_ref [G, 3] there): small for a lid closed edge-on or a part hidden at frame 0."""
+    import cv2
+
+    from video2sim.segment import _footprint
+
+    ker = np.ones((3, 3), np.uint8)  # closes the seed grid (stride 2), widens a sliver little
+    a0 = (cv2.dilate(_footprint(X0, K, c2w[0], shape), ker) > 0).sum()
+    a1 = (cv2.dilate(_footprint(X_ref, K, c2w[-1], shape), ker) > 0).sum()
+    return float(a0) / max(float(a1), 1.0)
 
 
 def _same_surface(a: Found, b: Found, n: int, max_deg: float = 15.0, min_overlap: float = 0.5) -> bool:

@@ -7,8 +7,8 @@ set -uo pipefail
 export MUJOCO_GL=egl
 work="${1:-/tmp/video2sim_gt_check}"
 mkdir -p "$work"
-for c in fridge door cupboard faucet laptop drawer flatdoor liftchair swivel cabinet; do
-  [ -f "$work/cap_$c/transforms.json" ] || video2sim synth --category "$c" --out "$work/cap_$c" --depth sensor > /dev/null
+for c in ${CATEGORIES:-fridge door cupboard faucet laptop drawer flatdoor liftchair swivel cabinet}; do
+  [ -f "$work/cap_$c/transforms.json" ] || video2sim synth --category "$c" --out "$work/cap_$c" --depth sensor > /dev/null 2>&1
   s=$(date +%s.%N)
   if ! video2sim export --from-ground-truth "$work/cap_$c" --out "$work/asset_$c" --collision hull --force --quiet \
        > "$work/export_$c.log" 2>&1; then

@@ -35,6 +35,7 @@ import trimesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from video2sim import carving
 from video2sim.geometry import backproject, project
 
 log = logging.getLogger(__name__)
@@ -72,6 +73,7 @@ class MeshingConfig:
     plane_distance_voxels: float = 1.0  # RANSAC inlier distance
     ransac_seed: int = 0
     min_env_region_faces: int = 50  # smaller regions on an environment plane are dropped too
+    carve: bool = True  # moving links: unmeasured mask pixels get the carved hull's depth (carving.py)
     scene_voxel_size: float = 0.02
     scene_face_budget: int = 60_000
     block_count: int = 40_000
@@ -83,6 +85,8 @@ class LinkView:
     K: np.ndarray  # [3, 3]
     c2w_cv: np.ndarray  # [4, 4] camera pose relative to the link's frame-0 pose
     color: np.ndarray | None = None  # [H, W, 3] uint8
+    mask: np.ndarray | None = None  # [H, W] bool, the link's whole label mask (for carving)
+    scene_depth: np.ndarray | None = None  # [H, W] the frame's measured depth, all labels (for carving)
 
 
 # --------------------------------------------------------------------------- fusion core
@@ -279,13 +283,13 @@ def capture_link_views(capture, parts, labels_fn: Callable[[int], np.ndarray], c
             if cfg.fill_rim:
                 rim = fill_rim(depth, full, cfg.edge_threshold)
                 dk = np.where(rim > 0, rim, dk)
-            if not np.any(dk > 0):
+            if not np.any(dk > 0) and not (k and cfg.carve):  # carving uses views without the link too
                 continue
             pose = c2w[t]
             if k:
                 part = next(p for p in parts if p.id == k)
                 pose = np.linalg.inv(part.transform(int(t))) @ pose
-            views[k].append(LinkView(dk, capture.K, pose, img))
+            views[k].append(LinkView(dk, capture.K, pose, img, full if k else None, depth if k else None))
     return views
 
 
@@ -702,6 +706,9 @@ def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: Mesh
     views = capture_link_views(capture, parts, labels_fn, cfg)
     out: dict = {}
     for p in parts:
+        if cfg.carve:
+            views[p.id], stats = carving.fill_views(views[p.id], cfg.voxel_size)
+            log.debug("part %s: carved hull %s", p.id, stats)
         m = mesh_from_views(views[p.id], cfg)
         if len(m.faces) == 0:
             log.warning("part %s: no surface fused (too few observations)", p.id)

@@ -22,7 +22,13 @@ from video2sim.initialise import (
     mask_points,
     refit_dense,
 )
-from video2sim.segment import SegConfig, frame_labels, label_frames, prune_parts
+from video2sim.segment import (
+    SegConfig,
+    frame_labels,
+    label_frames,
+    prune_parts,
+    texture_image,
+)
 
 
 @dataclass
@@ -83,11 +89,12 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
 
     # dense labels: frame 0 near the parts' tracks (false parts pruned), the axes refitted to
     # every frame's depth from the labelled surface, then every frame
-    found, labs = prune_parts(found, depths, cap.K, c2w, cfg.seg)
+    textures = [texture_image(im) for im in images]
+    found, labs = prune_parts(found, depths, cap.K, c2w, cfg.seg, textures)
     motions = [refit_dense(f.motion, *mask_points(clouds[f.ref], c2w[f.ref], labs[f.ref] == k), f.ref, clouds, cap.K, c2w)
                for k, f in enumerate(found, start=1)]
     Ms = [pm.transforms() for pm in motions]
-    lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg)
+    lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
     labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress), images)
     t_seg = time.perf_counter()
     track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}

@@ -41,6 +41,7 @@ class SegConfig:
     region_dilate_px: int = 15
     min_part_pixels: int = 40  # at frame 0, full resolution
     min_track_support: float = 0.3  # fraction of a group's own tracks its frame-0 label must keep
+    texture_tol: float = 12.0  # grey levels: texture difference at which a depth agreement counts (1 + e^-1) / 2
 
 
 @dataclass
@@ -225,8 +226,15 @@ def _sample_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return out
 
 
+def texture_image(image: np.ndarray, box: int = 7) -> np.ndarray:
+    """Grey level minus its local mean [H, W] float32: surface texture without the smooth shading
+    that changes as a part turns towards or away from the light."""
+    g = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) if image.ndim == 3 else image.astype(np.float32)
+    return g - cv2.blur(g, (box, box))
+
+
 def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, motions: list[np.ndarray],
-                      region: np.ndarray, cfg: SegConfig) -> np.ndarray:
+                      region: np.ndarray, cfg: SegConfig, textures: list | None = None) -> np.ndarray:
     """Label map [H, W] of frame t: 0 static, k = part k (motions[k-1] is [N, 4, 4] transforms
     from frame 0). Only pixels in ``region`` [H, W] bool are tested; the rest are static."""
     from video2sim.geometry import backproject, project
@@ -238,6 +246,7 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
     if not sel.any() or not motions:
         return labels
     X = backproject(d, K, c2w[t])[sel]  # [P, 3]
+    tex_t = textures[t][sel] if textures is not None else None  # [P]
     frames = np.unique(np.linspace(0, n - 1, min(cfg.hyp_frames + 1, n)).round().astype(int))
     frames = frames[frames != t]
     hyps = [np.broadcast_to(np.eye(4), (n, 4, 4))] + list(motions)
@@ -251,7 +260,10 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
             ds = _sample_depth(depths[s], uv)
             tol = cfg.depth_abs + cfg.depth_rel * z
             seen = np.isfinite(ds) & (z > 0)
-            agree = seen & (np.abs(ds - z) < tol)
+            agree = (seen & (np.abs(ds - z) < tol)).astype(np.float64)
+            if tex_t is not None:  # a surface sliding in its own plane agrees in depth: its texture must follow
+                dt = np.nan_to_num(_sample_depth(textures[s], uv) - tex_t, nan=0.0)
+                agree *= 0.5 + 0.5 * np.exp(-((dt / cfg.texture_tol) ** 2))
             through = seen & (ds > z + tol)  # free space where the point should be
             score[h] += agree - 2.0 * through
             if h == 0:
@@ -315,7 +327,7 @@ def _footprint(pts: np.ndarray, K: np.ndarray, c2w: np.ndarray, shape) -> np.nda
     return out
 
 
-def frame_labels(t: int, X0s: list, motions: list, depths, K, c2w, cfg: SegConfig) -> np.ndarray:
+def frame_labels(t: int, X0s: list, motions: list, depths, K, c2w, cfg: SegConfig, textures=None) -> np.ndarray:
     """Labels [H, W] of frame t, tested near where each part's frame-0 points X0s[k-1] [G, 3]
     land under its motion motions[k-1] [N, 4, 4]."""
     shape = depths[0].shape
@@ -323,10 +335,11 @@ def frame_labels(t: int, X0s: list, motions: list, depths, K, c2w, cfg: SegConfi
     for X0, M in zip(X0s, motions):
         splat |= _footprint(apply(M[t], X0), K, c2w[t], shape)
     region = cv2.dilate(splat, np.ones((2 * cfg.region_dilate_px + 1,) * 2, np.uint8)) > 0
-    return clean_labels(hypothesis_labels(t, depths, K, c2w, motions, region, cfg), len(motions), cfg.min_part_pixels)
+    return clean_labels(hypothesis_labels(t, depths, K, c2w, motions, region, cfg, textures), len(motions),
+                        cfg.min_part_pixels)
 
 
-def prune_parts(found: list, depths, K, c2w, cfg: SegConfig) -> tuple[list, np.ndarray]:
+def prune_parts(found: list, depths, K, c2w, cfg: SegConfig, textures=None) -> tuple[list, dict]:
     """Frame-0 labels of the found parts (initialise.Found), dropping parts whose own tracks
     mostly lose to other hypotheses in their seed frame (one at a time, the least supported
     first: two halves of one part each fall below the bar while they compete, but the
@@ -335,7 +348,7 @@ def prune_parts(found: list, depths, K, c2w, cfg: SegConfig) -> tuple[list, np.n
     while True:
         Ms = [f.motion.transforms() for f in found]
         X0s = [f.X0 for f in found]
-        labs = {r: frame_labels(r, X0s, Ms, depths, K, c2w, cfg) for r in sorted({0} | {f.ref for f in found})}
+        labs = {r: frame_labels(r, X0s, Ms, depths, K, c2w, cfg, textures) for r in sorted({0} | {f.ref for f in found})}
         support = []
         for k, f in enumerate(found, start=1):
             uv = np.floor(f.uv_ref).astype(int)
@@ -357,7 +370,8 @@ def label_frames(lab0: np.ndarray, X0s: list, motions: list, depths, K, c2w, cfg
 
     P0 = backproject(depths[0], K, c2w[0])
     X0s = [np.concatenate([X0, P0[lab0 == k]]) for k, X0 in enumerate(X0s, start=1)]
-    labels = [lab0] + [frame_labels(t, X0s, motions, depths, K, c2w, cfg) for t in progress(range(1, len(depths)))]
+    textures = None if images is None else [texture_image(im) for im in images]
+    labels = [lab0] + [frame_labels(t, X0s, motions, depths, K, c2w, cfg, textures) for t in progress(range(1, len(depths)))]
     return fill_invalid(labels, motions, depths, K, c2w, images)
 
 

@@ -30,23 +30,36 @@ def apply(T: np.ndarray, P: np.ndarray) -> np.ndarray:
     return P @ T[:3, :3].T + T[:3, 3]
 
 
+def _kabsch_batch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kabsch on a batch of equally weighted point sets P, Q [B, k, 3] -> R [B, 3, 3], t [B, 3]."""
+    cp, cq = P.mean(1), Q.mean(1)  # [B, 3]
+    H = np.einsum("bki,bkj->bij", P - cp[:, None], Q - cq[:, None])  # [B, 3, 3]
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2)
+    D = np.tile(np.eye(3), (len(P), 1, 1))
+    D[:, 2, 2] = np.sign(np.linalg.det(V @ Ut))
+    R = V @ D @ Ut
+    return R, cq - np.einsum("bij,bj->bi", R, cp)
+
+
 def ransac_rigid(P: np.ndarray, Q: np.ndarray, thresh: np.ndarray | float, iters: int = 200,
                  rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Robust rigid fit Q ~ T P: RANSAC on minimal 3-point samples, then Kabsch on inliers
-    (twice). ``thresh`` per point or scalar (metres). Returns (T [4, 4], inliers [N] bool)."""
+    """Robust rigid fit Q ~ T P: RANSAC on minimal 3-point samples (all hypotheses scored at
+    once), then Kabsch on inliers (twice). ``thresh`` per point or scalar (metres). Returns
+    (T [4, 4], inliers [N] bool)."""
     rng = rng or np.random.default_rng(0)
     n = len(P)
     best = np.zeros(n, bool)
     if n < 3:
         return np.eye(4), best
-    for _ in range(iters):
-        idx = rng.choice(n, 3, replace=False)
-        if np.linalg.norm(np.cross(P[idx[1]] - P[idx[0]], P[idx[2]] - P[idx[0]])) < 1e-6:
-            continue
-        T = kabsch(P[idx], Q[idx])
-        inl = np.linalg.norm(apply(T, P) - Q, axis=1) < thresh
-        if inl.sum() > best.sum():
-            best = inl
+    idx = np.stack([rng.choice(n, 3, replace=False) for _ in range(iters)])  # [I, 3]
+    A, B = P[idx], Q[idx]  # [I, 3, 3]
+    ok = np.linalg.norm(np.cross(A[:, 1] - A[:, 0], A[:, 2] - A[:, 0]), axis=1) >= 1e-6
+    if ok.any():
+        R, t = _kabsch_batch(A[ok], B[ok])
+        res = np.linalg.norm(np.einsum("bij,nj->bni", R, P) + t[:, None] - Q[None], axis=2)  # [I', N]
+        count = (res < thresh).sum(1)
+        best = res[int(np.argmax(count))] < thresh
     if best.sum() < 3:
         return np.eye(4), best
     for _ in range(2):

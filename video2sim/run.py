@@ -11,7 +11,8 @@ Layout of ``DIR`` (DESIGN.md "Command line": ``run`` puts the asset in ``DIR/ass
     DIR/DONE                 written last, only when every stage ran and the check passed
 
 Each stage has a *key*: a hash of its own options and of the key of the stage before it
-(the first one hashes the input's file names, sizes and modification times). A stage whose
+(the first one hashes the input's file names, sizes and modification times, and the
+sources of the code, :func:`code_version`). A stage whose
 key matches the one recorded in ``run.json`` and whose output exists is not recomputed;
 changing an option reruns that stage and everything after it. Stage outputs are written
 atomically by the commands themselves, so an interrupted run leaves either the old output
@@ -20,7 +21,9 @@ or none, never a half-written one, and no ``DONE``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib
 import json
 import os
 import shutil
@@ -37,6 +40,20 @@ STAGES = ("analyze", "export", "check", "report")
 
 def _hash(*parts) -> str:
     return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """Hash of the sources of the packages that compute the stages (video2sim, exporters,
+    sim_checks): after an upgrade, stages computed by the old code are recomputed."""
+    h = hashlib.sha1()
+    for pkg in ("video2sim", "exporters", "sim_checks"):
+        root = Path(importlib.import_module(pkg).__file__).parent
+        for f in sorted(root.rglob("*")):
+            if f.suffix in (".py", ".cpp", ".h", ".cu", ".json") and "__pycache__" not in f.parts:
+                h.update(f"{pkg}/{f.relative_to(root)}".encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 @dataclass
@@ -161,7 +178,8 @@ def run_pipeline(input_path: str | Path, out: str | Path, opts: RunOptions | Non
     analysis, asset, report = out / "analysis", out / "asset", out / "report.html"
 
     keys = {}
-    keys["analyze"] = _hash("analyze", input_fingerprint(src, kind, opts.input_options), opts.init_only, opts.preset,
+    keys["analyze"] = _hash("analyze", code_version(), input_fingerprint(src, kind, opts.input_options),
+                            opts.init_only, opts.preset,
                             opts.device, opts.iterations, opts.flow_model)
     keys["export"] = _hash("export", keys["analyze"], opts.formats, opts.collision)
     keys["check"] = _hash("check", keys["export"], opts.iou_min)

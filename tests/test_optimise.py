@@ -21,9 +21,13 @@ from video2sim.optimise.testing import gt_state
 TINY = dict(frames=16, width=128, height=96, depth="exact")
 
 
-def _run(cap_dir, perturb_deg=10.0, box=None, **cfg_kw):
+def _run(cap_dir, perturb_deg=10.0, box=None, joint_scale=1.0, **cfg_kw):
+    """GT-initialised run; the initial joint values are the true ones x joint_scale (used by
+    joint_init "init", the default)."""
     cap = load_transforms(cap_dir)
     parts, labels, tracks, gt = gt_state(cap, perturb_deg, 0.02, seed=1, extra_static_box=box)
+    for pm in parts:
+        pm.phi, pm.alpha = pm.phi * joint_scale, pm.alpha * joint_scale
     cfg = preset("fast", downscale=1, **cfg_kw)
     res = optimise(load_frames(cap, labels, 1), parts, tracks, cfg, progress=False)
     return parts, res, {p["id"]: p for p in gt}
@@ -47,6 +51,27 @@ def test_screw_motion_matches_geometry():
     mu, qu = posed(torch.zeros(2, 3), q0, torch.tensor([1, 1]), {1: m}, 3)
     assert np.allclose(quat_to_rotmat(qu).detach().numpy(), T[:3, :3] @ quat_to_rotmat(q0).numpy(), atol=1e-5)
     assert np.allclose(mu.detach().numpy(), np.tile(T[:3, 3], (2, 1)), atol=1e-5)
+    # the absolute parameterisation: same transforms from the same cumulative joint values
+    phi, alpha = np.array([0.0, 0.1, 0.3, 0.25]), np.array([0.0, 0.01, 0.01, 0.04])
+    ma = ScrewMotion(d, q, 4, phi, alpha, param="absolute")
+    Ra, ta, _ = ma.transform(3)
+    assert np.allclose(Ra.detach().numpy(), T[:3, :3], atol=1e-5) and np.allclose(ta.detach().numpy(), T[:3, 3], atol=1e-5)
+    assert np.allclose(ScrewMotion(d, q, 4, phi, alpha).joints()[0].detach().numpy(), phi, atol=1e-6)
+    # a loss on the last frame's angle moves only that frame's parameter (absolute), but every
+    # increment alike (increments: Adam's normalised step moves frames 1..N-1 by lr each)
+    for param, moved in (("absolute", [0, 0, 1]), ("increments", [1, 1, 1])):
+        mm = ScrewMotion(d, q, 4, phi, alpha, param=param)
+        before = mm.joints()[0].detach().clone()
+        opt = torch.optim.Adam([mm.dphi], lr=0.01)
+        (mm.joints()[0][3] - 1.0).pow(2).backward()
+        opt.step()
+        step = (mm.joints()[0].detach() - before)[1:].abs()
+        assert np.allclose(step.numpy(), 0.01 * np.cumsum(moved) if param == "increments" else 0.01 * np.array(moved),
+                           atol=1e-6), (param, step)
+    mm.hold_from(1, 3)  # frames 2, 3 take frame 1's values
+    assert np.allclose(mm.joints()[0].detach().numpy()[1:], mm.joints()[0].detach().numpy()[1], atol=1e-7)
+    ma.set_joints(torch.tensor(phi + 1.0))
+    assert np.allclose(ma.joints()[0].detach().numpy(), phi, atol=1e-6)
     # motion loss: mean distance; a capped one lets a track 1 m astray add 0.1 m, not 1 m
     PA = torch.zeros(4, 3)
     PB = torch.tensor([[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01], [1.0, 0, 0]])
@@ -103,14 +128,15 @@ def test_depth_normals_and_quats():
 def test_perturbed_axis_recovered_with_rend_loss_only(synth_capture):
     """Cabinet (door R + drawer T), axes tilted 10 deg and moved 2 cm: L_rend alone brings
     the door's axis back under 1 deg; the drawer's slide direction (weaker photometric
-    signal: a 3 deg tilt moves the 0.2 m slide's end by 1 cm) under 3.5 deg. Joint values start from the truth here (photometric alignment
+    signal: a 3 deg tilt moves the 0.2 m slide's end by 1 cm) under 4 deg (measured 3.6 with the
+    default absolute per-frame joints, 2.8 with the paper's increments). Joint values start from the truth here (photometric alignment
     alone cannot bridge a 0.27 rad inter-frame step from zero; see the next test)."""
     parts, res, gt = _run(synth_capture("cabinet", **TINY), iterations=700, iter_judge=200, use_normal=False,
                           use_motion=False, joint_init="init")
     assert res.kept == [1, 2]
     for k, pm in zip(res.kept, res.parts):
         assert axis_angle_deg(parts[k - 1].direction, gt[k]["axis_direction"]) == pytest.approx(10.0, abs=1e-6)
-        assert axis_angle_deg(pm.direction, gt[k]["axis_direction"]) < (1.0 if k == 1 else 3.5), (k, pm.direction)
+        assert axis_angle_deg(pm.direction, gt[k]["axis_direction"]) < (1.0 if k == 1 else 4.0), (k, pm.direction)
         assert pm.motion_type == gt[k]["motion_type"]
 
 
@@ -122,7 +148,8 @@ def test_zero_joints_prune_static_part_and_classify(synth_capture):
     loss (its tracks are static), the door's slide none of the door's, the drawer's
     rotation none of the drawer's: under 5 % each (measured -31 %, -0.3 %, 0.4 %), against
     over 30 % for the true motions (76 %, 51 %); the decision needs 20 %."""
-    _, res, gt = _run(synth_capture("cabinet", **TINY), box=(4, 4, 24, 20), iterations=600, iter_judge=200)
+    _, res, gt = _run(synth_capture("cabinet", **TINY), box=(4, 4, 24, 20), iterations=600, iter_judge=200,
+                      joint_init="zero", joint_param="increments")
     ev = res.stats["judge"]
     assert ev["3"]["motion"] < 0.05 and ev["1"]["T"] < 0.05 and ev["2"]["R"] < 0.05, ev
     assert ev["1"]["R"] > 0.3 and ev["2"]["T"] > 0.3, ev
@@ -138,13 +165,18 @@ def test_zero_joints_prune_static_part_and_classify(synth_capture):
 
 
 def test_liftchair_is_helical_rt(synth_capture):
-    """Lift chair (turns and rises, coupled): RT with the true pitch within 15 %; its rotation and
-    its rise each explain over 30 % of the loss left without them (0.54 and 0.39 measured; the
-    decision needs 0.2)."""
-    _, res, gt = _run(synth_capture("liftchair", **TINY), iterations=500, iter_judge=250)
+    """Lift chair (turns and rises, coupled) from joint values 10 % short of the truth and a
+    10 deg tilted axis (the default: absolute per-frame joints from the init's): RT with the
+    true pitch within 15 %; its rotation and its rise each explain over 30 % of the loss left
+    without them (the decision needs 0.2); the final turn closer to the truth than it started."""
+    _, res, gt = _run(synth_capture("liftchair", **TINY), joint_scale=0.9, iterations=500, iter_judge=250)
     (pm,) = res.parts
     assert pm.motion_type == "RT"
     ev = res.stats["judge"]["1"]
     assert ev["R"] > 0.3 and ev["T"] > 0.3, ev  # both components explain the chair's loss
     assert pm.pitch is not None and pm.pitch == pytest.approx(gt[1]["pitch"], rel=0.15)
     assert axis_angle_deg(pm.direction, gt[1]["axis_direction"]) < 3.0
+    sign = np.sign(pm.direction @ np.asarray(gt[1]["axis_direction"]))
+    start, end = 0.1 * abs(gt[1]["rotation"][-1]), abs(sign * pm.phi[-1] - gt[1]["rotation"][-1])
+    assert end < 0.7 * start, (pm.phi[-1], gt[1]["rotation"][-1])  # measured 0.156 -> 0.087 rad: absolute
+    # per-frame joints correct a joint-wide scale error only slowly (each frame moves when sampled)

@@ -14,7 +14,10 @@ class OptimConfig:
     iterations: int = 7500  # paper Sec. 5.4
     iter_judge: int = 2000  # motion-type judgement and pruning (paper Sec. 5.4)
     frame_warmup_frac: float = 0.3  # sampled frames grow from [0, 1] to [0, N-1] over this fraction
-    # of the iterations (joint values start at zero: later frames start where earlier ones ended)
+    # of the iterations (joint values from zero: later frames start where earlier ones ended; from the init's
+    # joint values it still helps: small-motion frames first correct the axis before large-motion frames'
+    # joint values compensate a wrong one -- rend-only test from a 10 deg tilted axis, cabinet drawer
+    # 5.6 -> 3.6 deg, door 0.98 -> 0.50)
     seed: int = 0
     # loss weights (paper Sec. 5.4)
     lambda_rend: float = 500.0
@@ -25,7 +28,18 @@ class OptimConfig:
     use_normal: bool = True
     use_motion: bool = True
     use_axis_init: bool = True  # False: every part starts from a default axis (ablation --no-axis-init)
-    joint_init: str = "zero"  # "zero" (paper Sec. 5.4) or "init" (the initialisation's joint values)
+    joint_init: str = "init"  # "init" (the initialisation's per-frame joint values) or "zero" (paper Sec. 5.4)
+    joint_param: str = "absolute"  # "absolute" (each frame's phi, alpha) or "increments" (paper Sec. 5.4:
+    # per-step dphi, dalpha, cumulated; ill-conditioned under Adam, see motion.py). Measured (fast, real init,
+    # sensor): increments from zero -> absolute from the init: door per-frame angle error 1.45 -> 0.48 deg,
+    # drawer (5 parts) mean slide-direction error 6.2 -> 0.85 deg (init 1.07), per-frame slide 1.3 -> 0.16 cm.
+    # "absolute" from "zero" fails (a frame only moves when sampled: the warm-up cannot carry later
+    # frames along): use "increments" with "zero"
+    fill_slide: bool = False  # joint_init "init": the slide of a part the init called R starts from a fit to
+    # its tracks instead of zero (optimise/fill.py)
+    fill_tol_frac: float = 0.05  # x the part's radius: tracks farther across the axis from the init's rotation
+    # are not used for that fit
+    fill_min_tracks: int = 10  # tracks a frame needs for that fit (else the previous frame's value)
     # classification (paper Sec. 4.4, 5.4)
     phi_min: float = 0.05 * math.pi
     alpha_min_frac: float = 0.1  # x radius of the part's enclosing sphere
@@ -57,10 +71,17 @@ class OptimConfig:
     lr_point: float = 2e-3  # m
     lr_dphi: float = 3e-3  # rad
     lr_dalpha: float = 1.5e-3  # m
+    lr_phi: float = 3e-3  # rad, joint_param "absolute"
+    lr_alpha: float = 1.5e-3  # m, joint_param "absolute"
     lr_final_frac: float = 0.1  # learning rates decay exponentially to this fraction
     # motion loss
     motion_points: int = 400  # track correspondences per part and iteration
     motion_trunc_frac: float | None = 0.5  # x the part's radius: per-point cap of the motion loss (None: off)
+    motion_inlier_frac: float | None = 0.1  # x the part's radius: a track's frame t enters L_motion only if the
+    # init's motion carries its frame-0 point there within this (None: every valid track). The door's flow
+    # tracks go decimetres astray once it is edge-on (median 0.27 m at frame 54 of door_sensor_s0) and pulled
+    # its axis (a cap of 0.05 x radius instead fixes the door but stops the tracks from correcting joint
+    # values a few cm off)
     motion_share_weight: bool = True  # weight a pair's motion loss by the share of the part's tracks valid in
     # both frames (a handful of surviving, often astray, tracks of a door seen edge-on weigh little)
     # runtime
@@ -80,7 +101,7 @@ def preset(name: str, **overrides) -> OptimConfig:
         cfg = OptimConfig(sh_degree=3)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
-                          lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,
+                          lr_dphi=6e-3, lr_dalpha=3e-3, lr_phi=6e-3, lr_alpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,
                           motion_points=200)
     else:
         raise ValueError(f"unknown preset {name!r}: fast or paper")

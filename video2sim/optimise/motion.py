@@ -1,7 +1,14 @@
 """Per-part screw motion (paper Sec. 4.4): optimisable unit axis direction r_k, axis point
-q_k, per-step rotation dphi_i and translation dalpha_i (i = 0..N-2, zero at the start);
-Mat_A = rotate sum_{i<A} dphi_i about the axis, then translate sum_{i<A} dalpha_i along it,
-applied to the positions and rotations of GS^k."""
+q_k and per-frame joint values; Mat_A = rotate phi_A about the axis, then translate alpha_A
+along it, applied to the positions and rotations of GS^k.
+
+The joint values have two parameterisations (``param``):
+  "increments" (the paper, Sec. 5.4): per-step dphi_i, dalpha_i (i = 0..N-2), phi_A = sum_{i<A} dphi_i.
+      With Adam (per-parameter normalised steps) this is ill-conditioned: a gradient on a late
+      frame moves every earlier increment by ~lr per iteration in the same direction.
+  "absolute": phi_A, alpha_A for A = 1..N-1 (phi_0 = alpha_0 = 0) directly; a frame's gradient
+      moves that frame only.
+"""
 
 from __future__ import annotations
 
@@ -10,18 +17,57 @@ import torch
 
 
 class ScrewMotion(torch.nn.Module):
-    def __init__(self, direction, point, num_frames: int, phi=None, alpha=None):
-        """direction [3], point [3]; optional initial cumulative joint values phi/alpha [N]."""
+    def __init__(self, direction, point, num_frames: int, phi=None, alpha=None, param: str = "increments"):
+        """direction [3], point [3]; optional initial cumulative joint values phi/alpha [N] (zero
+        otherwise); ``param`` "increments" (self.dphi, self.dalpha [N-1] are per-step values) or
+        "absolute" (they are the values of frames 1..N-1)."""
         super().__init__()
+        if param not in ("increments", "absolute"):
+            raise ValueError(f"unknown joint parameterisation {param!r}: increments or absolute")
+        self.param = param
         d = np.asarray(direction, np.float64)
         d = d / np.linalg.norm(d)
         self.direction = torch.nn.Parameter(torch.tensor(d, dtype=torch.float32))
         self.point = torch.nn.Parameter(torch.tensor(np.asarray(point), dtype=torch.float32))
-        steps = lambda v: np.diff(np.asarray(v, np.float64)) if v is not None else np.zeros(num_frames - 1)  # noqa
-        self.dphi = torch.nn.Parameter(torch.tensor(steps(phi), dtype=torch.float32))
-        self.dalpha = torch.nn.Parameter(torch.tensor(steps(alpha), dtype=torch.float32))
+
+        def values(v):  # [N] cumulative from frame 0 -> the [N-1] parameters
+            if v is None:
+                return np.zeros(num_frames - 1)
+            v = np.asarray(v, np.float64) - float(v[0])
+            return np.diff(v) if param == "increments" else v[1:]
+
+        self.dphi = torch.nn.Parameter(torch.tensor(values(phi), dtype=torch.float32))
+        self.dalpha = torch.nn.Parameter(torch.tensor(values(alpha), dtype=torch.float32))
         self.rotates = True  # False after the judgement for T parts
         self.slides = True  # False for R parts
+
+    def joint_params(self) -> list[torch.nn.Parameter]:
+        return [self.dphi, self.dalpha]
+
+    @torch.no_grad()
+    def set_joints(self, phi: torch.Tensor | None = None, alpha: torch.Tensor | None = None) -> None:
+        """Overwrite the joint values with cumulative phi / alpha [N] (phi[0] taken as the zero)."""
+        for v, par in ((phi, self.dphi), (alpha, self.dalpha)):
+            if v is None:
+                continue
+            v = torch.as_tensor(v, dtype=par.dtype, device=par.device)
+            v = v - v[0]
+            par.copy_(torch.diff(v) if self.param == "increments" else v[1:])
+
+    @torch.no_grad()
+    def hold_from(self, start: int, stop: int) -> None:
+        """Frames start+1..stop take frame ``start``'s joint values (frames entering the sampled
+        window during the warm-up start where the window's last frame is, as cumulative
+        increments do by construction)."""
+        if stop <= start:
+            return
+        for par in (self.dphi, self.dalpha):
+            if self.param == "increments":
+                par[start:stop] = 0.0
+            elif start > 0:
+                par[start:stop] = par[start - 1]
+            else:
+                par[:stop] = 0.0
 
     def unit(self) -> torch.Tensor:
         return self.direction / self.direction.norm()
@@ -29,8 +75,9 @@ class ScrewMotion(torch.nn.Module):
     def joints(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Cumulative phi [N], alpha [N] from frame 0 (zeroed when the type drops them)."""
         z = self.dphi.new_zeros(1)
-        phi = torch.cat([z, torch.cumsum(self.dphi, 0)]) * float(self.rotates)
-        alpha = torch.cat([z, torch.cumsum(self.dalpha, 0)]) * float(self.slides)
+        acc = (lambda v: torch.cumsum(v, 0)) if self.param == "increments" else (lambda v: v)
+        phi = torch.cat([z, acc(self.dphi)]) * float(self.rotates)  # [N]
+        alpha = torch.cat([z, acc(self.dalpha)]) * float(self.slides)  # [N]
         return phi, alpha
 
     def transform(self, frame: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -15,6 +15,7 @@ from tqdm import tqdm
 from video2sim.initialise import PartMotion
 from video2sim.optimise.classify import decide, enclosing_radius, fit_pitch
 from video2sim.optimise.config import OptimConfig
+from video2sim.optimise.fill import fill_slide
 from video2sim.optimise.gaussians import Frame, GaussianScene, init_scene
 from video2sim.optimise.losses import motion_loss, normal_loss, rend_loss
 from video2sim.optimise.motion import Ablated, ScrewMotion, posed, relative
@@ -74,7 +75,12 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         radius[k] = enclosing_radius(pts)
         d, q = (pm.direction, pm.point) if cfg.use_axis_init else _default_axis(frames[0], centre[k])
         init_joints = cfg.joint_init == "init" and cfg.use_axis_init
-        motions[k] = ScrewMotion(d, q, n, pm.phi if init_joints else None, pm.alpha if init_joints else None).to(dev)
+        phi0, alpha0 = (pm.phi, pm.alpha) if init_joints else (None, None)
+        if init_joints and cfg.fill_slide and k in tracks and pm.motion_type == "R":
+            alpha0 = fill_slide(np.asarray(d, np.float64) / np.linalg.norm(d), np.asarray(q, np.float64),
+                                np.asarray(pm.phi), np.asarray(tracks[k]["Xt"], np.float64),  # [M, N, 3]
+                                cfg.fill_tol_frac * radius[k], cfg.fill_min_tracks)
+        motions[k] = ScrewMotion(d, q, n, phi0, alpha0, param=cfg.joint_param).to(dev)
         motions[k].project_point(_t(centre[k], dev))
     p = scene.params()
     groups = [{"params": [p["means"]], "lr": cfg.lr_means * extent}, {"params": [p["quats"]], "lr": cfg.lr_quats},
@@ -82,7 +88,8 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
               {"params": [p["colors"]], "lr": cfg.lr_colors}]
     for m in motions.values():
         groups += [{"params": [m.direction], "lr": cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
-                   {"params": [m.dphi], "lr": cfg.lr_dphi}, {"params": [m.dalpha], "lr": cfg.lr_dalpha}]
+                   {"params": [m.dphi], "lr": cfg.lr_dphi if cfg.joint_param == "increments" else cfg.lr_phi},
+                   {"params": [m.dalpha], "lr": cfg.lr_dalpha if cfg.joint_param == "increments" else cfg.lr_alpha}]
     opt = torch.optim.Adam(groups, eps=1e-15)
     base_lr = [g["lr"] for g in opt.param_groups]
     gamma = cfg.lr_final_frac ** (1.0 / max(1, cfg.iterations))
@@ -96,10 +103,15 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     trk = {}
     for k in motions:
         if k in tracks and cfg.use_motion:
-            Xt = np.asarray(tracks[k]["Xt"], np.float64)
-            trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(np.isfinite(Xt).all(-1), device=dev))
+            Xt = np.asarray(tracks[k]["Xt"], np.float64)  # [M, N, 3]
+            ok = np.isfinite(Xt).all(-1)  # [M, N]
+            if cfg.use_axis_init and cfg.motion_inlier_frac is not None:
+                ok &= _init_inliers(parts[k - 1], Xt, cfg.motion_inlier_frac * radius[k])
+            trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(ok, device=dev))
     data = {"img": img, "nrm": nrm, "view": view, "Ks": Ks, "w": w, "h": h, "bg": bg, "trk": trk}
     history, judged = [], {}
+    init_joints = cfg.joint_init == "init" and cfg.use_axis_init
+    held = 1  # frames up to this one are in the sampled window
     bar = tqdm(range(cfg.iterations), desc="optimise", disable=not progress, dynamic_ncols=True)
     t_loop = time.perf_counter()
     for it in bar:
@@ -107,6 +119,10 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             judged = _judge(scene, motions, radius, cfg, data, stats)
         hi_frame = n - 1 if cfg.frame_warmup_frac <= 0 else max(1, min(n - 1, int(round(
             (n - 1) * (it + 1) / (cfg.frame_warmup_frac * cfg.iterations)))))
+        if hi_frame > held and not init_joints:  # frames entering the window start where its last frame is
+            for m in motions.values():
+                m.hold_from(held, hi_frame)
+            held = hi_frame
         a, b = rng.choice(hi_frame + 1, 2, replace=False)
         opacities = torch.sigmoid(scene.opacity_logits)
         scales = scene.log_scales.exp()
@@ -158,6 +174,21 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     timing = {"optimise_s": t_end - t_start, "scene_init_s": t_loop - t_start, "iter_s": (t_end - t_loop) / its}
     stats.update(gaussians=int(len(scene.means)), width=w, height=h, iterations=cfg.iterations)
     return OptimResult(result_parts, kept, scene, history, judged, timing, stats)
+
+
+def _init_inliers(pm: PartMotion, Xt: np.ndarray, tol: float) -> np.ndarray:
+    """Track entries [M, N] that the init's motion of the part explains: frame t's point within
+    ``tol`` metres of the frame-0 point moved by the init's screw (tracks Xt [M, N, 3], NaN =
+    invalid; frame 0 always). Flow tracks of a door seen edge-on go decimetres astray while
+    still 'valid'; these are left out of L_motion (and of the judgement's track loss)."""
+    ok = np.zeros(Xt.shape[:2], bool)
+    ok[:, 0] = True
+    T = pm.transforms()  # [N, 4, 4]
+    for t in range(1, Xt.shape[1]):
+        moved = Xt[:, 0] @ T[t, :3, :3].T + T[t, :3, 3]  # [M, 3]
+        with np.errstate(invalid="ignore"):
+            ok[:, t] = np.linalg.norm(Xt[:, t] - moved, axis=1) < tol
+    return ok
 
 
 def _trunc(cfg: OptimConfig, radius: float) -> float | None:

@@ -129,10 +129,12 @@ def test_perturbed_axis_recovered_with_rend_loss_only(synth_capture):
     """Cabinet (door R + drawer T), axes tilted 10 deg and moved 2 cm: L_rend alone brings
     the door's axis back under 1 deg; the drawer's slide direction (weaker photometric
     signal: a 3 deg tilt moves the 0.2 m slide's end by 1 cm) under 4 deg (measured 3.6 with the
-    default absolute per-frame joints, 2.8 with the paper's increments). Joint values start from the truth here (photometric alignment
+    default absolute per-frame joints, 2.8 with the paper's increments). From a 10 deg error the
+    frames are sampled small motions first (frame_warmup_frac_init 0.3; without: drawer 5.6 deg).
+    Joint values start from the truth here (photometric alignment
     alone cannot bridge a 0.27 rad inter-frame step from zero; see the next test)."""
     parts, res, gt = _run(synth_capture("cabinet", **TINY), iterations=700, iter_judge=200, use_normal=False,
-                          use_motion=False, joint_init="init")
+                          use_motion=False, joint_init="init", frame_warmup_frac_init=0.3)
     assert res.kept == [1, 2]
     for k, pm in zip(res.kept, res.parts):
         assert axis_angle_deg(parts[k - 1].direction, gt[k]["axis_direction"]) == pytest.approx(10.0, abs=1e-6)
@@ -169,7 +171,8 @@ def test_liftchair_is_helical_rt(synth_capture):
     10 deg tilted axis (the default: absolute per-frame joints from the init's): RT with the
     true pitch within 15 %; its rotation and its rise each explain over 30 % of the loss left
     without them (the decision needs 0.2); the final turn closer to the truth than it started."""
-    _, res, gt = _run(synth_capture("liftchair", **TINY), joint_scale=0.9, iterations=500, iter_judge=250)
+    _, res, gt = _run(synth_capture("liftchair", **TINY), joint_scale=0.9, iterations=500, iter_judge=250,
+                      frame_warmup_frac_init=0.3)  # from a 10 deg axis error: small motions first
     (pm,) = res.parts
     assert pm.motion_type == "RT"
     ev = res.stats["judge"]["1"]

@@ -14,10 +14,10 @@ class OptimConfig:
     iterations: int = 7500  # paper Sec. 5.4
     iter_judge: int = 2000  # motion-type judgement and pruning (paper Sec. 5.4)
     frame_warmup_frac: float = 0.3  # sampled frames grow from [0, 1] to [0, N-1] over this fraction
-    # of the iterations (joint values from zero: later frames start where earlier ones ended; from the init's
-    # joint values it still helps: small-motion frames first correct the axis before large-motion frames'
-    # joint values compensate a wrong one -- rend-only test from a 10 deg tilted axis, cabinet drawer
-    # 5.6 -> 3.6 deg, door 0.98 -> 0.50)
+    # of the iterations when the joint values start at zero (later frames start where earlier ones ended)
+    frame_warmup_frac_init: float = 0.0  # the same when they start from the init's: every frame from the start
+    # (real init, fast, sensor door: AE 0.67 -> 0.44 deg, per-frame angle error 0.48 -> 0.39 deg). A warm-up helps
+    # only from a far-off axis (rend-only test from 10 deg: cabinet drawer 5.6 -> 3.6 deg with 0.3)
     seed: int = 0
     # loss weights (paper Sec. 5.4)
     lambda_rend: float = 500.0
@@ -76,12 +76,12 @@ class OptimConfig:
     lr_final_frac: float = 0.1  # learning rates decay exponentially to this fraction
     # motion loss
     motion_points: int = 400  # track correspondences per part and iteration
-    motion_trunc_frac: float | None = 0.5  # x the part's radius: per-point cap of the motion loss (None: off)
+    motion_trunc_frac: float | None = 0.05  # x the part's radius: per-point cap of the motion loss (None: off)
+    # (0.5 -> 0.05, fast, real init, sensor: door PE 1.46 -> 0.20 cm, drawers' mean AE 0.85 -> 0.36 deg)
     motion_inlier_frac: float | None = 0.1  # x the part's radius: a track's frame t enters L_motion only if the
     # init's motion carries its frame-0 point there within this (None: every valid track). The door's flow
     # tracks go decimetres astray once it is edge-on (median 0.27 m at frame 54 of door_sensor_s0) and pulled
-    # its axis (a cap of 0.05 x radius instead fixes the door but stops the tracks from correcting joint
-    # values a few cm off)
+    # its axis
     motion_share_weight: bool = True  # weight a pair's motion loss by the share of the part's tracks valid in
     # both frames (a handful of surviving, often astray, tracks of a door seen edge-on weigh little)
     # runtime
@@ -101,7 +101,7 @@ def preset(name: str, **overrides) -> OptimConfig:
         cfg = OptimConfig(sh_degree=3)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
-                          lr_dphi=6e-3, lr_dalpha=3e-3, lr_phi=6e-3, lr_alpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,
+                          lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,
                           motion_points=200)
     else:
         raise ValueError(f"unknown preset {name!r}: fast or paper")

@@ -112,13 +112,13 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     history, judged = [], {}
     init_joints = cfg.joint_init == "init" and cfg.use_axis_init
     held = 1  # frames up to this one are in the sampled window
+    warmup = cfg.frame_warmup_frac_init if init_joints else cfg.frame_warmup_frac
     bar = tqdm(range(cfg.iterations), desc="optimise", disable=not progress, dynamic_ncols=True)
     t_loop = time.perf_counter()
     for it in bar:
         if it == cfg.iter_judge:
             judged = _judge(scene, motions, radius, cfg, data, stats)
-        hi_frame = n - 1 if cfg.frame_warmup_frac <= 0 else max(1, min(n - 1, int(round(
-            (n - 1) * (it + 1) / (cfg.frame_warmup_frac * cfg.iterations)))))
+        hi_frame = n - 1 if warmup <= 0 else max(1, min(n - 1, int(round((n - 1) * (it + 1) / (warmup * cfg.iterations)))))
         if hi_frame > held and not init_joints:  # frames entering the window start where its last frame is
             for m in motions.values():
                 m.hold_from(held, hi_frame)

@@ -252,28 +252,22 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
     hyps = [np.broadcast_to(np.eye(4), (n, 4, 4))] + list(motions)
     score = np.zeros((len(hyps), len(X)))
     static_through = np.zeros(len(X))
-    Minv = [np.linalg.inv(M[t]) for M in hyps]
-    for s in frames:
-        agree = np.zeros((len(hyps), len(X)))
-        sim = np.ones((len(hyps), len(X)))  # texture similarity at the predicted place, (0, 1]
-        for h, M in enumerate(hyps):
-            Y = apply(M[s] @ Minv[h], X)
+    for h, M in enumerate(hyps):
+        Minv = np.linalg.inv(M[t])
+        for s in frames:
+            Y = apply(M[s] @ Minv, X)
             uv, z = project(Y, K, c2w[s])
             ds = _sample_depth(depths[s], uv)
             tol = cfg.depth_abs + cfg.depth_rel * z
             seen = np.isfinite(ds) & (z > 0)
-            agree[h] = seen & (np.abs(ds - z) < tol)
-            if tex_t is not None:
+            agree = (seen & (np.abs(ds - z) < tol)).astype(np.float64)
+            if tex_t is not None:  # a surface sliding in its own plane agrees in depth: its texture must follow
                 dt = np.nan_to_num(_sample_depth(textures[s], uv) - tex_t, nan=0.0)
-                sim[h] = np.exp(-((dt / cfg.texture_tol) ** 2))
+                agree *= 0.5 + 0.5 * np.exp(-((dt / cfg.texture_tol) ** 2))
             through = seen & (ds > z + tol)  # free space where the point should be
-            score[h] -= 2.0 * through
+            score[h] += agree - 2.0 * through
             if h == 0:
                 static_through += through
-        # several hypotheses agree in depth (a panel sliding in its own plane): the one whose
-        # texture follows best takes the full credit, the others less
-        best_sim = np.maximum((sim * agree).max(0), 1e-6)
-        score += agree * (0.5 + 0.5 * np.minimum(1.0, sim / best_sim))
     order = np.sort(score, axis=0)
     best = np.argmax(score, axis=0)
     margin = order[-1] - order[-2]

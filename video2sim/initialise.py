@@ -139,7 +139,7 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
     elif mt == "T":
         phi[:] = 0.0
     if clouds is not None:
-        from video2sim.icp import joint_search, refine_screw
+        from video2sim.icp import refine_screw
 
         ok = np.isfinite(X0).all(1)
         src = X0[ok] if ok.sum() <= 2000 else X0[ok][rng.choice(ok.sum(), 2000, replace=False)]
@@ -151,18 +151,9 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
         v_alpha = np.abs(np.diff(alpha[: last_tracked + 1])).max(initial=0.0)
         span = (float(np.clip(3 * v_phi, np.radians(3.0), np.radians(25.0))), float(np.clip(3 * v_alpha, 0.01, 0.06)))
         for t in range(last_tracked + 1, n):  # tracks lost: search along the axis
-            x_prev = {"R": [phi[t - 1]], "T": [alpha[t - 1]], "RT": [phi[t - 1], alpha[t - 1]]}[mt]
-            x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]),
-                                K, c2w[t], span=span)
-            if mt in ("R", "RT"):
-                phi[t] = x[0]
-            if mt in ("T", "RT"):
-                alpha[t] = x[-1]
+            _search_joint(src, src_n, d, q, mt, phi, alpha, t, t - 1, clouds, K, c2w, span=span)
         d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
-    # orient: positive joint values for the opening direction (the larger excursion)
-    main = phi if mt in ("R", "RT") else alpha
-    if main[np.argmax(np.abs(main))] < 0:
-        d, phi, alpha = -d, -phi, -alpha
+    d, phi, alpha = _orient(d, phi, alpha, mt)
     pitch = None
     if mt == "RT" and np.abs(phi).max() > 1e-6:
         p = float(phi @ alpha / (phi @ phi))
@@ -170,6 +161,28 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
         if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()):
             pitch = p
     return PartMotion(mt, d, q, phi, alpha, pitch, radius)
+
+
+def _search_joint(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.ndarray, t: int, t_from: int,
+                  clouds, K, c2w, **search) -> None:
+    """Frame t's joint value(s) searched along the axis (d, q) near frame ``t_from``'s,
+    written into phi / alpha [N] in place."""
+    from video2sim.icp import joint_search
+
+    x_prev = {"R": [phi[t_from]], "T": [alpha[t_from]], "RT": [phi[t_from], alpha[t_from]]}[mt]
+    x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]), K, c2w[t], **search)
+    if mt in ("R", "RT"):
+        phi[t] = x[0]
+    if mt in ("T", "RT"):
+        alpha[t] = x[-1]
+
+
+def _orient(d: np.ndarray, phi: np.ndarray, alpha: np.ndarray, mt: str):
+    """Axis and joint values flipped so the larger excursion (the opening) is positive."""
+    main = phi if mt in ("R", "RT") else alpha
+    if main[np.argmax(np.abs(main))] < 0:
+        return -d, -phi, -alpha
+    return d, phi, alpha
 
 
 def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w) -> float:
@@ -204,7 +217,7 @@ def refit_dense(pm: PartMotion, src: np.ndarray, src_n: np.ndarray, ref: int, cl
     refine the axis (point-to-plane) with the joint values held. The track-based fit sees only
     the tracked texture; the label covers the whole surface. Kept only if it agrees better with
     the depth of the video than the motion it starts from."""
-    from video2sim.icp import joint_search, refine_screw
+    from video2sim.icp import refine_screw
 
     if len(src) < min_points:
         return pm
@@ -217,17 +230,10 @@ def refit_dense(pm: PartMotion, src: np.ndarray, src_n: np.ndarray, ref: int, cl
     n = len(phi)
     for _ in range(rounds):
         for t in range(1, n):
-            x_prev = {"R": [phi[t]], "T": [alpha[t]], "RT": [phi[t], alpha[t]]}[mt]
-            x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]), K, c2w[t],
-                                span=span, steps=13, min_gain=0.02)
-            if mt in ("R", "RT"):
-                phi[t] = x[0]
-            if mt in ("T", "RT"):
-                alpha[t] = x[-1]
+            _search_joint(src, src_n, d, q, mt, phi, alpha, t, t, clouds, K, c2w, span=span, steps=13,
+                          min_gain=0.02)
         d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
-    main = phi if mt in ("R", "RT") else alpha
-    if main[np.argmax(np.abs(main))] < 0:
-        d, phi, alpha = -d, -phi, -alpha
+    d, phi, alpha = _orient(d, phi, alpha, mt)
     pitch = pm.pitch
     if mt == "RT" and pitch is not None and np.abs(phi).max() > 1e-6:
         pitch = float(phi @ alpha / (phi @ phi))

@@ -35,11 +35,6 @@ class OptimConfig:
     # drawer (5 parts) mean slide-direction error 6.2 -> 0.85 deg (init 1.07), per-frame slide 1.3 -> 0.16 cm.
     # "absolute" from "zero" fails (a frame only moves when sampled: the warm-up cannot carry later
     # frames along): use "increments" with "zero"
-    fill_slide: bool = False  # joint_init "init": the slide of a part the init called R starts from a fit to
-    # its tracks instead of zero (optimise/fill.py)
-    fill_tol_frac: float = 0.05  # x the part's radius: tracks farther across the axis from the init's rotation
-    # are not used for that fit
-    fill_min_tracks: int = 10  # tracks a frame needs for that fit (else the previous frame's value)
     # classification (paper Sec. 4.4, 5.4)
     phi_min: float = 0.05 * math.pi
     alpha_min_frac: float = 0.1  # x radius of the part's enclosing sphere

@@ -15,7 +15,6 @@ from tqdm import tqdm
 from video2sim.initialise import PartMotion
 from video2sim.optimise.classify import decide, enclosing_radius, fit_pitch
 from video2sim.optimise.config import OptimConfig
-from video2sim.optimise.fill import fill_slide
 from video2sim.optimise.gaussians import Frame, GaussianScene, init_scene
 from video2sim.optimise.losses import motion_loss, normal_loss, rend_loss
 from video2sim.optimise.motion import Ablated, ScrewMotion, posed, relative
@@ -76,10 +75,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         d, q = (pm.direction, pm.point) if cfg.use_axis_init else _default_axis(frames[0], centre[k])
         init_joints = cfg.joint_init == "init" and cfg.use_axis_init
         phi0, alpha0 = (pm.phi, pm.alpha) if init_joints else (None, None)
-        if init_joints and cfg.fill_slide and k in tracks and pm.motion_type == "R":
-            alpha0 = fill_slide(np.asarray(d, np.float64) / np.linalg.norm(d), np.asarray(q, np.float64),
-                                np.asarray(pm.phi), np.asarray(tracks[k]["Xt"], np.float64),  # [M, N, 3]
-                                cfg.fill_tol_frac * radius[k], cfg.fill_min_tracks)
         motions[k] = ScrewMotion(d, q, n, phi0, alpha0, param=cfg.joint_param).to(dev)
         motions[k].project_point(_t(centre[k], dev))
     p = scene.params()

@@ -55,6 +55,8 @@ class OptimConfig:
     add_later_frames: bool = True  # static surface unseen in frame 0, from later frames
     later_frame_step: int = 5
     later_occlusion_margin: float = 0.03  # m: behind frame 0's surface by more = unseen there
+    part_min_frame0: int = 200  # a part with fewer frame-0 Gaussians (a lid closed edge-on) also takes
+    # those of the frame that shows it most, moved back to frame 0 by the init's motion
     background: tuple = (0.0, 0.0, 0.0)
     # learning rates (Adam); positions relative to the scene extent as in 2DGS
     lr_means: float = 1.6e-4  # x scene extent

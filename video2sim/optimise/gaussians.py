@@ -128,13 +128,31 @@ def _gaussians_of(frame: Frame, select: np.ndarray, scale_factor: float):
     return P, n, s, frame.image[ok], frame.labels[ok]
 
 
-def init_scene(frames: list[Frame], num_parts: int, cfg, device="cpu") -> tuple[GaussianScene, dict]:
-    """GS^0..GS^K from frame 0 (+ later frames' unseen static surface). Returns the scene
-    and stats {"frame0": n, "later": n}."""
+def _part_from_best_frame(frames: list[Frame], k: int, T: np.ndarray, scale_factor: float):
+    """Part k's Gaussians from the frame where its label is largest, moved back to frame 0
+    by the inverse of its motion there (T [N, 4, 4]: frame 0 -> frame t)."""
+    j = int(np.argmax([(f.labels == k).sum() for f in frames]))
+    P, n, s, rgb, lab = _gaussians_of(frames[j], frames[j].labels == k, scale_factor)
+    inv = np.linalg.inv(T[j])
+    return P @ inv[:3, :3].T + inv[:3, 3], n @ inv[:3, :3].T, s, rgb, lab
+
+
+def init_scene(frames: list[Frame], num_parts: int, cfg, device="cpu",
+               part_transforms: dict[int, np.ndarray] | None = None) -> tuple[GaussianScene, dict]:
+    """GS^0..GS^K from frame 0 (+ later frames' unseen static surface; + for a part with
+    fewer than ``cfg.part_min_frame0`` frame-0 Gaussians, those of the frame that shows it
+    most, moved back by ``part_transforms[k]`` [N, 4, 4], the init's motion). Returns the
+    scene and stats {"frame0": n, "later": n, "part_later": n}."""
     f0 = frames[0]
     P, n, s, rgb, lab = _gaussians_of(f0, np.ones_like(f0.depth, bool), cfg.scale_factor)
     lab = np.where(lab <= num_parts, lab, 0)
-    extra = [np.zeros((0, 3))] * 4
+    n_part = 0
+    for k, T in (part_transforms or {}).items():
+        if (lab == k).sum() < cfg.part_min_frame0:
+            got = _part_from_best_frame(frames, k, T, cfg.scale_factor)
+            P, n, s, rgb, lab = (np.concatenate([a, b]) for a, b in zip((P, n, s, rgb, lab), got))
+            n_part += len(got[0])
+    extra = [np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))]  # xyz, normal, scale, rgb
     n_later = 0
     if cfg.add_later_frames:
         h, w = f0.depth.shape
@@ -178,7 +196,7 @@ def init_scene(frames: list[Frame], num_parts: int, cfg, device="cpu") -> tuple[
                           torch.tensor(lab, dtype=torch.long, device=device), cfg.sh_degree)
     for v in scene.params().values():
         v.requires_grad_(True)
-    return scene, {"frame0": int(len(P) - n_later), "later": int(n_later)}
+    return scene, {"frame0": int(len(P) - n_later - n_part), "later": int(n_later), "part_later": int(n_part)}
 
 
 def load_frames(cap, labels: list[np.ndarray], factor: int) -> list[Frame]:

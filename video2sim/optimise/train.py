@@ -60,7 +60,8 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     rng = np.random.default_rng(cfg.seed)
     dev = torch.device(cfg.device)
     n = len(frames)
-    scene, stats = init_scene(frames, len(parts), cfg, dev)
+    scene, stats = init_scene(frames, len(parts), cfg, dev,
+                              {k: pm.transforms() for k, pm in enumerate(parts, start=1) if pm.motion_type})
     P0 = scene.means.detach()
     lo, hi = np.percentile(P0.cpu().numpy(), [2, 98], axis=0)
     extent = float(np.linalg.norm(hi - lo) / 2)

@@ -38,7 +38,6 @@ from video2sim.geometry import backproject, project
 @dataclass
 class CarveConfig:
     reach: float = 0.05  # m: candidate voxels this close to the link's measured points
-    dilate_px: int = 0  # a voxel within this many pixels of the mask is inside it
     min_views: int = 3  # kept voxels fall inside the mask in at least this many views
     occlusion_voxels: float = 2.0  # a pixel this much (in voxels) nearer than the voxel, or ...
     occlusion_rel: float = 0.004  # ... this share of its depth, occludes it
@@ -106,7 +105,6 @@ def carve(grid: Grid, views, cfg: CarveConfig) -> np.ndarray:
     inside = np.zeros(M, np.int32)
     front = np.zeros(M, np.int32)
     measured = np.zeros(M, np.int32)
-    st = np.ones((3, 3), bool)
     for k in _spread(len(views)):
         v = views[k]
         live = np.flatnonzero(alive)
@@ -114,8 +112,7 @@ def carve(grid: Grid, views, cfg: CarveConfig) -> np.ndarray:
             break
         sel, ii, jj, zz = _pixels(centres[live], v)
         idx = live[sel]
-        mask = ndimage.binary_dilation(v.mask, st, iterations=cfg.dilate_px) if cfg.dilate_px else v.mask
-        m = mask[jj, ii]
+        m = v.mask[jj, ii]
         other = np.where((v.scene_depth > 0) & ~v.mask, v.scene_depth, np.inf)
         if cfg.occluder_px:
             other = ndimage.grey_erosion(other, size=2 * cfg.occluder_px + 1)  # nearest other surface around

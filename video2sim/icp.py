@@ -112,14 +112,16 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
 
 def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, x_prev, depth: np.ndarray, K, c2w,
                  span=(np.radians(25.0), 0.06), steps: int = 51, tol_abs: float = 0.015, tol_rel: float = 0.02,
-                 min_gain: float = 0.05):
+                 min_gain: float = 0.05, solid: bool = False):
     """Joint value(s) of one frame by exhaustive search around ``x_prev`` ([phi], [alpha] or
     [phi, alpha]): each candidate carries the part's frame-0 points src [P, 3] (normals
     src_n [P, 3]) to the frame, where front-facing points score +1 if the frame's depth agrees
     and -2 if the frame sees through them (occluded points score 0). Coarse grid, then a
     finer one around the best; the previous value is kept unless the best beats it by
     ``min_gain`` (a fraction of the points). Robust where local point-to-plane fits fall
-    into wrong minima.
+    into wrong minima. With ``solid``, seeing through a point counts against a candidate
+    whether or not the point faces the camera (a part turned away still occupies its place):
+    otherwise a pose that turns the part away from the camera is never contradicted.
     Returns (x, best score per point)."""
     x_prev = np.atleast_1d(np.asarray(x_prev, float))
     h, w = depth.shape
@@ -135,13 +137,14 @@ def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
             nQ = src_n @ T[:3, :3].T
             uv, z = project(Q, K, c2w)
             px = np.floor(uv).astype(int)
-            ok = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
-            ok &= np.einsum("ij,ij->i", nQ, cam - Q) > 0
+            inside = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+            front = inside & (np.einsum("ij,ij->i", nQ, cam - Q) > 0)
+            ok = inside if solid else front
             d = np.zeros(len(Q))
             d[ok] = depth[px[ok, 1], px[ok, 0]]
             ok &= d > 0
             tol = tol_abs + tol_rel * z
-            agree = ok & (np.abs(d - z) < tol)
+            agree = ok & front & (np.abs(d - z) < tol)
             through = ok & (d > z + tol)
             out[i] = (agree.sum() - 2.0 * through.sum()) / len(Q)
         return out

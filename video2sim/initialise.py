@@ -170,7 +170,7 @@ def _search_joint(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.ndarray,
     from video2sim.icp import joint_search
 
     x_prev = {"R": [phi[t_from]], "T": [alpha[t_from]], "RT": [phi[t_from], alpha[t_from]]}[mt]
-    x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]), K, c2w[t], **search)
+    x, _ = joint_search(src, src_n, d, q, mt, x_prev, _depth_of(clouds[t], c2w[t]), K, c2w[t], solid=True, **search)
     if mt in ("R", "RT"):
         phi[t] = x[0]
     if mt in ("T", "RT"):
@@ -319,6 +319,9 @@ def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = Tr
             if len(g.T) < 3:
                 continue
             pm = init_part(tr, g.tracks, g.T, z0, cfg.axis, cl, K, cw)
+            if g.alt_T:  # a merged-in piece's motion explained the whole group: keep the one depth agrees with
+                pm = _best_by_depth([pm] + [init_part(tr, g.tracks, T, z0, cfg.axis, cl, K, cw) for T in g.alt_T],
+                                    tr.xyz[g.tracks, 0], cl, K, cw)
             if pm.motion_type is not None:
                 found.append((reverse_motion(pm) if rev else pm, g.tracks))
         # one part split by RANSAC: fold a group into a larger one with the same motion
@@ -341,6 +344,20 @@ def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = Tr
             if not dup:  # else found forward already: the forward copy is kept
                 out.append(f)
     return out
+
+
+def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> PartMotion:
+    """Of candidate motions of one part (the first is the default), the one that agrees best
+    with every frame's depth (_depth_score) at the part's frame-0 points X0 [G, 3]."""
+    ok = [m for m in motions if m.motion_type is not None]
+    if len(ok) < 2:
+        return ok[0] if ok else motions[0]
+    src = X0[np.isfinite(X0).all(1)]
+    if len(src) > max_pts:
+        src = src[np.random.default_rng(0).choice(len(src), max_pts, replace=False)]
+    src_n = _normals_at(clouds[0], K, c2w[0], src)
+    scores = [_depth_score(src, src_n, m.transforms(), clouds, K, c2w) for m in ok]
+    return ok[int(np.argmax(scores))]
 
 
 def _foreshortening(X0: np.ndarray, X_ref: np.ndarray, K, c2w, shape) -> float:

@@ -34,6 +34,10 @@ class SegConfig:
     min_group_tracks: int = 12
     member_quantile: float = 0.8  # of a track's per-frame residuals, must be below the threshold
     ransac_iters: int = 300
+    slide_max_deg: float = 10.0  # hypotheses turning less are slides: checked for timing over the video (drawers)
+    max_broken_frames: int = 2  # frames a member may leave its group's motion by > 2x the fit threshold
+    broken_rel: float = 0.1  # ... plus this fraction of the motion's displacement there
+    hyp_check_frames: int = 10  # frames a RANSAC hypothesis' inliers must also follow it in (0: only its own frame)
     max_groups: int = 12
     hyp_frames: int = 12  # frames each pixel is checked against
     depth_abs: float = 0.015  # depth agreement, m
@@ -48,6 +52,7 @@ class SegConfig:
 class Group:
     tracks: np.ndarray  # [G] track indices
     T: dict = field(default_factory=dict)  # frame -> [4, 4] transform from frame 0
+    alt_T: list = field(default_factory=list)  # motions of merged-in pieces that explain the whole group
 
 
 def _thresh(z: np.ndarray, a: float, r: float) -> np.ndarray:
@@ -118,6 +123,36 @@ def _per_frame_transforms(tr: Tracks, idx: np.ndarray, thr: np.ndarray, rng, max
     return out
 
 
+def _turn_deg(T: np.ndarray) -> float:
+    """Rotation angle of a rigid transform T [4, 4], degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _consistent_over_time(tr: Tracks, pick: np.ndarray, inl: np.ndarray, thr: np.ndarray, cfg: SegConfig) -> np.ndarray:
+    """The inliers inl [I] of a 3-track hypothesis pick [3] at its frame that also follow the
+    same three tracks' rigid motion in cfg.hyp_check_frames frames spread over the video (in
+    cfg.member_quantile of those where both are tracked). Drawers of one cabinet slide the same
+    way by the same amount at the end: one frame cannot tell them apart, their timing can."""
+    from video2sim.screw import _kabsch_batch
+
+    n = tr.xyz.shape[1]
+    frames = np.unique(np.linspace(1, n - 1, cfg.hyp_check_frames).round().astype(int))
+    frames = frames[np.isfinite(tr.xyz[pick][:, frames, 0]).all(0)]
+    if len(frames) < 2:
+        return inl
+    X0 = tr.xyz[:, 0]
+    R, t = _kabsch_batch(np.broadcast_to(X0[pick], (len(frames), 3, 3)),
+                         np.swapaxes(tr.xyz[pick][:, frames], 0, 1))  # [F, 3, 3], [F, 3]
+    pred = np.einsum("fij,nj->nfi", R, X0[inl]) + t[None]  # [I, F, 3]
+    res = np.linalg.norm(pred - tr.xyz[inl][:, frames], axis=2)  # [I, F], NaN where not tracked
+    ok = np.isfinite(res)
+    follow = (np.nan_to_num(res, nan=np.inf) < thr[inl, None]) & ok
+    need = np.ceil(cfg.member_quantile * ok.sum(1))
+    moved = np.linalg.norm(pred - X0[inl][:, None], axis=2)  # [I, F]
+    broken = (np.nan_to_num(res, nan=0.0) > 2.0 * thr[inl, None] + cfg.broken_rel * moved).sum(1)
+    return inl[(follow.sum(1) >= need) & (ok.sum(1) >= 2) & (broken <= cfg.max_broken_frames)]
+
+
 def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, seed: int = 0) -> list[Group]:
     """Sequential RANSAC: peel off the largest rigidly moving group of candidates, repeat."""
     rng = np.random.default_rng(seed)
@@ -142,6 +177,8 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
                 T = kabsch(X0[pick], tr.xyz[pick, j])
                 res = np.linalg.norm(apply(T, X0[movers]) - tr.xyz[movers, j], axis=1)
                 inl = movers[res < thr[movers]]
+                if cfg.hyp_check_frames and len(inl) >= cfg.min_group_tracks and _turn_deg(T) < cfg.slide_max_deg:
+                    inl = _consistent_over_time(tr, pick, inl, thr, cfg)
                 if best_inl is None or len(inl) > len(best_inl):
                     best_inl = inl
         if best_inl is None or len(best_inl) < cfg.min_group_tracks:
@@ -151,17 +188,22 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
             T = _per_frame_transforms(tr, members, thr, rng)
             res = np.full((len(left), tr.xyz.shape[1]), np.nan)
             moved = np.zeros((len(left), tr.xyz.shape[1]), bool)
+            shift = np.zeros((len(left), tr.xyz.shape[1]))  # [L, N] the hypothesis' displacement
             for t, Tt in T.items():
                 pred = apply(Tt, X0[left])
                 res[:, t] = np.linalg.norm(pred - tr.xyz[left, t], axis=1)
-                moved[:, t] = np.linalg.norm(pred - X0[left], axis=1) > thr_c[left]
+                shift[:, t] = np.linalg.norm(pred - X0[left], axis=1)
+                moved[:, t] = shift[:, t] > thr_c[left]
             ok = np.isfinite(res)
             # a high quantile, not the median: parts that move at other times (drawers of one
             # cabinet) must not ride along with the group's majority
             med = np.array([np.quantile(r[o], cfg.member_quantile) if o.any() else np.inf for r, o in zip(res, ok)])
             # evidence: frames where the hypothesis moves the track and the track follows
             follows = ((res < thr[left, None]) & moved & ok).sum(1)
-            members = left[(med < thr[left]) & (follows >= 2)]
+            broken = (np.nan_to_num(res, nan=0.0) > 2.0 * thr[left, None] + cfg.broken_rel * shift).sum(1)
+            if max(_turn_deg(Tt) for Tt in T.values()) >= cfg.slide_max_deg:
+                broken[:] = 0  # a turning part: its far tracks are the noisy ones, and parts turn about different lines
+            members = left[(med < thr[left]) & (follows >= 2) & (broken <= max(cfg.max_broken_frames, 0.05 * len(T)))]
             if len(members) < cfg.min_group_tracks:
                 break
         if len(members) < cfg.min_group_tracks:
@@ -172,22 +214,29 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
     return merge_groups(tr, groups, thr, rng)
 
 
-def _explains(tr: Tracks, a: Group, b: Group, thr: np.ndarray, factor: float = 1.5) -> bool:
-    """Does group a's motion explain group b's tracks (median residual below threshold over
-    the frames where a's motion is known, and b's tracks move there)?"""
-    X0 = tr.xyz[b.tracks, 0]
+def _residual_q(tr: Tracks, T: dict, tracks: np.ndarray, thr: np.ndarray) -> float:
+    """80th percentile of the residuals (in units of thr) of tracks [G] under the per-frame
+    transforms T {t: [4, 4]}, over the frames where T is known and moves the tracks (inf when
+    fewer than 10 such residuals)."""
+    X0 = tr.xyz[tracks, 0]
     res = []
-    for t, T in a.T.items():
+    for t, Tt in T.items():
         if t == 0:
             continue
-        ok = np.isfinite(tr.xyz[b.tracks, t, 0])
+        ok = np.isfinite(tr.xyz[tracks, t, 0])
         if ok.sum() < 3:
             continue
-        moved = np.linalg.norm(apply(T, X0[ok]) - X0[ok], axis=1) > thr[b.tracks[ok]]
-        r = np.linalg.norm(apply(T, X0[ok]) - tr.xyz[b.tracks[ok], t], axis=1) / thr[b.tracks[ok]]
+        moved = np.linalg.norm(apply(Tt, X0[ok]) - X0[ok], axis=1) > thr[tracks[ok]]
+        r = np.linalg.norm(apply(Tt, X0[ok]) - tr.xyz[tracks[ok], t], axis=1) / thr[tracks[ok]]
         res.append(r[moved])
     res = np.concatenate(res) if res else np.array([])
-    return res.size >= 10 and float(np.quantile(res, 0.8)) < factor
+    return float(np.quantile(res, 0.8)) if res.size >= 10 else np.inf
+
+
+def _explains(tr: Tracks, a: Group, b: Group, thr: np.ndarray, factor: float = 1.5) -> bool:
+    """Does group a's motion explain group b's tracks (80th-percentile residual below factor x
+    threshold over the frames where a's motion is known, and b's tracks move there)?"""
+    return _residual_q(tr, a.T, b.tracks, thr) < factor
 
 
 def _adjacent(tr: Tracks, a: Group, b: Group, dist: float = 0.03) -> bool:
@@ -200,19 +249,40 @@ def _adjacent(tr: Tracks, a: Group, b: Group, dist: float = 0.03) -> bool:
 
 def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng) -> list[Group]:
     """One part split by RANSAC (noisy tracks on dark, low-texture or thin surfaces) comes
-    out as several groups; fold a group into a larger one whose motion explains its tracks
-    (more loosely when the two touch)."""
+    out as several groups; fold a group into a larger one when either group's motion explains
+    the other's tracks (more loosely when the two touch); the union's motion is refitted to
+    all its tracks. When it was the smaller group's motion that explained the larger's (and is
+    known over most of its frames), that motion is kept in ``alt_T``: the larger piece's tracks
+    may have slipped, and the refit keeps their bias (initialise.detect_parts picks the motion
+    that agrees best with depth). Repeated until no pair merges, since a merged host may now
+    explain a group it did not before."""
     groups = sorted(groups, key=lambda g: -len(g.tracks))
-    out: list[Group] = []
-    for g in groups:
-        host = next((h for h in out if _explains(tr, h, g, thr) or
-                     (_adjacent(tr, h, g) and _explains(tr, h, g, thr, 3.0))), None)
-        if host is None:
-            out.append(g)
-        else:
+
+    def explains(a, b):
+        return _explains(tr, a, b, thr) or (_adjacent(tr, a, b) and _explains(tr, a, b, thr, 3.0))
+
+    changed = True
+    while changed:
+        changed = False
+        out: list[Group] = []
+        for g in groups:
+            host, alt = None, False
+            for h in out:
+                if explains(h, g):
+                    host = h
+                    break
+                if explains(g, h):  # g's motion must cover most of h's frames to stand for the union
+                    host, alt = h, len(g.T) >= 0.8 * len(h.T)
+                    break
+            if host is None:
+                out.append(g)
+                continue
             host.tracks = np.concatenate([host.tracks, g.tracks])
             host.T = _per_frame_transforms(tr, host.tracks, thr, rng)
-    return out
+            host.alt_T += [dict(g.T)] if alt else []
+            changed = True
+        groups = out
+    return groups
 
 
 def _sample_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -1,0 +1,52 @@
+"""Rigid grouping of tracks (segment.group_rigid / merge_groups) on synthetic trajectories
+with known membership."""
+
+import numpy as np
+
+from video2sim.segment import SegConfig, group_rigid
+from video2sim.tracks import Tracks
+
+
+def _slab(rng, centre, n, size=(0.3, 0.12)):
+    """n points [n, 3] on a drawer front (x-z plane at depth y), around centre [3]."""
+    u = rng.uniform(-0.5, 0.5, (n, 2)) * size
+    return np.asarray(centre) + np.column_stack([u[:, 0], np.zeros(n), u[:, 1]])
+
+
+def _tracks(parts, noise, rng):
+    """parts: list of (points [n, 3], slide [N] metres along -y) -> Tracks and labels [M]."""
+    xyz, lab = [], []
+    for k, (P, s) in enumerate(parts):
+        X = P[:, None, :] + np.array([0.0, -1.0, 0.0]) * s[None, :, None]  # [n, N, 3]
+        xyz.append(X + rng.normal(0, noise, X.shape))
+        lab.append(np.full(len(P), k))
+    xyz = np.concatenate(xyz)
+    return Tracks(np.zeros(xyz.shape[:2] + (2,)), xyz, np.zeros(len(xyz), int)), np.concatenate(lab)
+
+
+def test_drawers_that_end_level_are_told_apart_by_their_timing():
+    """Two drawers of one cabinet, side by side, slide the same way and end 24 cm out, one in
+    frames 10-25 and the other in frames 40-55: at the last frame (where RANSAC fits its
+    hypothesis) one motion explains both. They must come out as two groups, each of one
+    drawer's tracks, and the static tracks in neither."""
+    rng = np.random.default_rng(3)
+    n_frames = 60
+    t = np.arange(n_frames)
+
+    def ramp(a, b):
+        return 0.24 * np.clip((t - a) / (b - a), 0.0, 1.0)
+
+    parts = [(_slab(rng, [0.0, 2.0, 0.5], 300), ramp(10, 25)),
+             (_slab(rng, [0.0, 2.0, 0.35], 300), ramp(40, 55)),  # the drawer below, touching it
+             (_slab(rng, [0.6, 2.2, 0.4], 200), np.zeros(n_frames))]  # static
+    tr, lab = _tracks(parts, 0.002, rng)
+    z0 = np.full(len(lab), 2.0)
+    cand = lab < 2
+    groups = group_rigid(tr, cand, z0, SegConfig())
+    big = [g for g in groups if len(g.tracks) >= 100]
+    assert len(big) == 2, [np.bincount(lab[g.tracks], minlength=3).tolist() for g in groups]
+    for g in big:
+        counts = np.bincount(lab[g.tracks], minlength=3)
+        assert counts.max() >= 0.97 * len(g.tracks)  # pure
+        assert counts.max() >= 0.9 * 300  # and whole
+    assert {int(np.bincount(lab[g.tracks]).argmax()) for g in big} == {0, 1}

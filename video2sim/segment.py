@@ -40,6 +40,7 @@ class SegConfig:
     hyp_check_frames: int = 10  # frames a RANSAC hypothesis' inliers must also follow it in (0: only its own frame)
     max_groups: int = 12
     hyp_frames: int = 12  # frames each pixel is checked against
+    frame0_all_frames: bool = True  # frame 0's pixels are checked against every frame
     depth_abs: float = 0.015  # depth agreement, m
     depth_rel: float = 0.02  # of depth
     region_dilate_px: int = 15
@@ -317,8 +318,12 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
         return labels
     X = backproject(d, K, c2w[t])[sel]  # [P, 3]
     tex_t = textures[t][sel] if textures is not None else None  # [P]
-    frames = np.unique(np.linspace(0, n - 1, min(cfg.hyp_frames + 1, n)).round().astype(int))
+    # frame 0 is tested against every frame: its labels seed each part's Gaussians downstream,
+    # and a part that moves in a few frames only shows there
+    nf = n - 1 if (t == 0 and cfg.frame0_all_frames) else cfg.hyp_frames
+    frames = np.unique(np.linspace(0, n - 1, min(nf + 1, n)).round().astype(int))
     frames = frames[frames != t]
+    ms = np.sqrt(max(1.0, len(frames) / cfg.hyp_frames))  # margins grow as the square root of the frames (as their noise does)
     hyps = [np.broadcast_to(np.eye(4), (n, 4, 4))] + list(motions)
     score = np.zeros((len(hyps), len(X)))
     static_through = np.zeros(len(X))
@@ -344,7 +349,7 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
     lab = np.zeros(len(X), np.int32)
     # a part needs a clear margin and positive evidence against the static hypothesis
     # (or, for parts moving towards the camera that hide their old place, a wider margin)
-    conf = (margin >= 2.0) & ((best == 0) | (static_through >= 1) | (margin >= 3.0))
+    conf = (margin >= 2.0 * ms) & ((best == 0) | (static_through >= 1) | (margin >= 3.0 * ms))
     lab[conf] = best[conf]
     labels[sel] = lab
     # ambiguous pixels (two hypotheses explain the pixel equally, e.g. next to a hinge): the

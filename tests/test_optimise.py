@@ -68,8 +68,15 @@ def test_screw_motion_matches_geometry():
         step = (mm.joints()[0].detach() - before)[1:].abs()
         assert np.allclose(step.numpy(), 0.01 * np.cumsum(moved) if param == "increments" else 0.01 * np.array(moved),
                            atol=1e-6), (param, step)
-    mm.hold_from(1, 3)  # frames 2, 3 take frame 1's values
-    assert np.allclose(mm.joints()[0].detach().numpy()[1:], mm.joints()[0].detach().numpy()[1], atol=1e-7)
+    mm.hold_from(1, 3)  # frames 2, 3 start at frame 1's value plus their initial steps from it
+    got = mm.joints()[0].detach().numpy()
+    assert np.allclose(got[2:], got[1] + phi[2:] - phi[1], atol=1e-6)
+    ma.hold_from(1, 3)
+    assert np.allclose(ma.joints()[0].detach().numpy(), phi, atol=1e-6)  # unchanged: already at frame 1 + steps
+    mz = ScrewMotion(d, q, 4, None, None, param="absolute")
+    mz.dphi.data[:] = torch.tensor([0.2, 0.5, 0.7])
+    mz.hold_from(1, 3)  # no initial values: frames 2, 3 take frame 1's value
+    assert np.allclose(mz.joints()[0].detach().numpy(), [0.0, 0.2, 0.2, 0.2], atol=1e-7)
     ma.set_joints(torch.tensor(phi + 1.0))
     assert np.allclose(ma.joints()[0].detach().numpy(), phi, atol=1e-6)
     # motion loss: mean distance; a capped one lets a track 1 m astray add 0.1 m, not 1 m
@@ -132,9 +139,12 @@ def test_perturbed_axis_recovered_with_rend_loss_only(synth_capture):
     default absolute per-frame joints, 2.8 with the paper's increments). From a 10 deg error the
     frames are sampled small motions first (frame_warmup_frac_init 0.3; without: drawer 5.6 deg).
     Joint values start from the truth here (photometric alignment
-    alone cannot bridge a 0.27 rad inter-frame step from zero; see the next test)."""
+    alone cannot bridge a 0.27 rad inter-frame step from zero; see the next test). The default
+    motion freeze (the Gaussians settle for 20 % of the iterations before the motions move) is
+    off: it serves an init within a few degrees, and from 10 deg the Gaussians settle to the
+    wrong axis first (door measured 7.3 deg with it)."""
     parts, res, gt = _run(synth_capture("cabinet", **TINY), iterations=700, iter_judge=200, use_normal=False,
-                          use_motion=False, joint_init="init", frame_warmup_frac_init=0.3)
+                          use_motion=False, joint_init="init", frame_warmup_frac_init=0.3, motion_freeze_frac=0.0)
     assert res.kept == [1, 2]
     for k, pm in zip(res.kept, res.parts):
         assert axis_angle_deg(parts[k - 1].direction, gt[k]["axis_direction"]) == pytest.approx(10.0, abs=1e-6)
@@ -174,7 +184,8 @@ def test_liftchair_is_helical_rt(synth_capture):
     true pitch within 15 %; its rotation and its rise each explain over 30 % of the loss left
     without them (the decision needs 0.2); the final turn closer to the truth than it started."""
     _, res, gt = _run(synth_capture("liftchair", **TINY), joint_scale=0.9, iterations=500, iter_judge=250,
-                      frame_warmup_frac_init=0.3)  # from a 10 deg axis error: small motions first
+                      frame_warmup_frac_init=0.3, motion_freeze_frac=0.0)  # from a 10 deg axis error: small
+    # motions first, and no motion freeze (see the rend-only test; axis measured 3.8 deg with it)
     (pm,) = res.parts
     assert pm.motion_type == "RT"
     ev = res.stats["judge"]["1"]

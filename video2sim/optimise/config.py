@@ -18,6 +18,10 @@ class OptimConfig:
     frame_warmup_frac_init: float = 0.0  # the same when they start from the init's: every frame from the start
     # (real init, fast, sensor door: AE 0.67 -> 0.44 deg, per-frame angle error 0.48 -> 0.39 deg). A warm-up helps
     # only from a far-off axis (rend-only test from 10 deg: cabinet drawer 5.6 -> 3.6 deg with 0.3)
+    motion_freeze_frac: float = 0.2  # joint values from the init: the motions (axes, joints) are held for this
+    # fraction of the iterations while the Gaussians' appearance and geometry settle (fast, real init, sensor, 0 -> 0.2: sample cabinet door
+    # PE 1.18 -> 0.23 cm, drawer AE 3.36 -> 1.42 deg; drawer_sensor_s0 per-frame slide error 0.14-0.35 -> 0.05-0.17
+    # cm). From a far-off axis (10 deg) it hurts: the Gaussians settle to the wrong motion first
     seed: int = 0
     # loss weights (paper Sec. 5.4)
     lambda_rend: float = 500.0
@@ -58,6 +62,11 @@ class OptimConfig:
     part_min_frame0: int = 200  # a part with fewer frame-0 Gaussians (a lid closed edge-on) also takes
     # those of the frame that shows it most, moved back to frame 0 by the init's motion
     background: tuple = (0.0, 0.0, 0.0)
+    cull_back_faces: bool = True  # joint values from the init: a surfel seen from behind is not drawn
+    # (motion.facing). Without it a door's front-face surfels stand in for its inner face, 2 cm off, once the camera
+    # sees that face, and pull it (sample cabinet, fast: per-frame door angle error in frames 1-18 up to 1.0 ->
+    # 0.3 deg). From zero joints a door tracked past its angle would vanish instead of being penalised (the paper's
+    # zero start: final angle off by 0.73 rad in tests/test_optimise.py with it), so it is off there
     # learning rates (Adam); positions relative to the scene extent as in 2DGS
     lr_means: float = 1.6e-4  # x scene extent
     lr_quats: float = 1e-3

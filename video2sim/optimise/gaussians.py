@@ -36,12 +36,26 @@ def resize_frame(image: np.ndarray, depth: np.ndarray, labels: np.ndarray, K: np
     if factor > 1:
         h, w = depth.shape[0] // factor, depth.shape[1] // factor
         img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-        # depth and labels: the pixel nearest the new pixel's centre (no blending across edges)
-        depth = depth[factor // 2::factor, factor // 2::factor][:h, :w]
+        depth = block_depth(depth, factor)[:h, :w]
+        # labels: a pixel near the new pixel's centre (no blending across edges)
         labels = labels[factor // 2::factor, factor // 2::factor][:h, :w]
         K = K.copy()
         K[:2] /= factor
     return Frame(img, depth.astype(np.float32), labels.astype(np.int64), K, c2w, depth_normals(depth, K))
+
+
+def block_depth(depth: np.ndarray, factor: int, max_range: float = 0.01) -> np.ndarray:
+    """z-depth [H, W] -> [H / factor, W / factor]: the mean of each factor x factor block, which
+    sits at the new pixel's centre (a single old pixel does not for even factors: it is off
+    by a quarter of a new pixel, and so would be every Gaussian and normal built from it).
+    Where a block holds invalid depth or spans a depth edge (range > max_range x depth), the
+    old pixel nearest the new centre (no blending across edges)."""
+    h, w = depth.shape[0] // factor, depth.shape[1] // factor
+    b = depth[: h * factor, : w * factor].astype(np.float64).reshape(h, factor, w, factor).transpose(0, 2, 1, 3)
+    b = b.reshape(h, w, factor * factor)  # [h, w, f*f]
+    lo, hi = b.min(-1), b.max(-1)
+    ok = (lo > 0) & (hi - lo <= max_range * hi)
+    return np.where(ok, b.mean(-1), depth[factor // 2::factor, factor // 2::factor][:h, :w])
 
 
 def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -137,6 +151,28 @@ def _part_from_best_frame(frames: list[Frame], k: int, T: np.ndarray, scale_fact
     return P @ inv[:3, :3].T + inv[:3, 3], n @ inv[:3, :3].T, s, rgb, lab
 
 
+def _unseen_at_frame0(f0: Frame, P: np.ndarray, margin: float) -> np.ndarray:
+    """Points P [M, 3] that frame 0 does not show: outside its view or behind its depth by
+    more than ``margin`` -> [M] bool."""
+    h, w = f0.depth.shape
+    uv, z = project(P, f0.K, f0.c2w)
+    inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    unseen = ~inside
+    px = np.floor(uv[inside]).astype(int)
+    d0 = f0.depth[px[:, 1], px[:, 0]]
+    unseen[np.flatnonzero(inside)] = (d0 <= 0) | (d0 < z[inside] - margin)
+    return unseen
+
+
+def _novel(P: np.ndarray, keys: set, voxel: float) -> np.ndarray:
+    """[M] bool: points of P [M, 3] whose voxel held no Gaussian before this call; their voxels
+    join ``keys``."""
+    kk = list(map(tuple, np.floor(P / voxel).astype(np.int64)))
+    new = np.array([k not in keys for k in kk], bool)
+    keys.update(k for k, n in zip(kk, new) if n)
+    return new
+
+
 def init_scene(frames: list[Frame], num_parts: int, cfg, device="cpu",
                part_transforms: dict[int, np.ndarray] | None = None) -> tuple[GaussianScene, dict]:
     """GS^0..GS^K from frame 0 (+ later frames' unseen static surface; + for a part with
@@ -155,22 +191,13 @@ def init_scene(frames: list[Frame], num_parts: int, cfg, device="cpu",
     extra = [np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))]  # xyz, normal, scale, rgb
     n_later = 0
     if cfg.add_later_frames:
-        h, w = f0.depth.shape
         voxel = float(np.median(s)) * 1.5
         keys = set(map(tuple, np.floor(P / voxel).astype(np.int64)))
         adds = []
         for j in range(cfg.later_frame_step, len(frames), cfg.later_frame_step):
             Pj, nj, sj, cj, lj = _gaussians_of(frames[j], frames[j].labels == 0, cfg.scale_factor)
-            uv, z = project(Pj, f0.K, f0.c2w)
-            inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-            unseen = ~inside
-            px = np.floor(uv[inside]).astype(int)
-            d0 = f0.depth[px[:, 1], px[:, 0]]
-            unseen[np.flatnonzero(inside)] = (d0 <= 0) | (d0 < z[inside] - cfg.later_occlusion_margin)
-            kk = np.floor(Pj / voxel).astype(np.int64)
-            new = np.array([u and (tuple(k) not in keys) for u, k in zip(unseen, kk)], bool)
-            for k in kk[new]:
-                keys.add(tuple(k))
+            new = _unseen_at_frame0(f0, Pj, cfg.later_occlusion_margin)
+            new[new] = _novel(Pj[new], keys, voxel)
             adds.append((Pj[new], nj[new], sj[new], cj[new]))
         if adds:
             extra = [np.concatenate([a[i] for a in adds]) for i in range(4)]

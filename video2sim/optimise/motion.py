@@ -38,6 +38,10 @@ class ScrewMotion(torch.nn.Module):
 
         self.dphi = torch.nn.Parameter(torch.tensor(values(phi), dtype=torch.float32))
         self.dalpha = torch.nn.Parameter(torch.tensor(values(alpha), dtype=torch.float32))
+        # the initial cumulative values [N] (zero without): frames entering the warm-up window keep their steps
+        cum = lambda v: np.zeros(num_frames) if v is None else np.asarray(v, np.float64) - float(v[0])  # noqa: E731
+        self.register_buffer("phi_init", torch.tensor(cum(phi), dtype=torch.float32))
+        self.register_buffer("alpha_init", torch.tensor(cum(alpha), dtype=torch.float32))
         self.rotates = True  # False after the judgement for T parts
         self.slides = True  # False for R parts
 
@@ -56,18 +60,18 @@ class ScrewMotion(torch.nn.Module):
 
     @torch.no_grad()
     def hold_from(self, start: int, stop: int) -> None:
-        """Frames start+1..stop take frame ``start``'s joint values (frames entering the sampled
-        window during the warm-up start where the window's last frame is, as cumulative
-        increments do by construction)."""
+        """Frames start+1..stop (entering the sampled window during the warm-up) start where
+        frame ``start`` is now plus their initial steps from it (zero without initial values),
+        as cumulative increments do by construction: a correction found for the window's last
+        frame carries over to the frames after it."""
         if stop <= start:
             return
-        for par in (self.dphi, self.dalpha):
+        for par, init in ((self.dphi, self.phi_init), (self.dalpha, self.alpha_init)):
             if self.param == "increments":
-                par[start:stop] = 0.0
-            elif start > 0:
-                par[start:stop] = par[start - 1]
+                par[start:stop] = torch.diff(init)[start:stop]
             else:
-                par[:stop] = 0.0
+                now = par[start - 1] if start > 0 else par.new_zeros(())
+                par[start:stop] = now + init[start + 1:stop + 1] - init[start]
 
     def unit(self) -> torch.Tensor:
         return self.direction / self.direction.norm()
@@ -110,6 +114,19 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     bw, bx, by, bz = b.unbind(-1)
     return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
                         aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def facing(means: torch.Tensor, quats: torch.Tensor, viewmat: torch.Tensor) -> torch.Tensor:
+    """[N] float, 1 where a surfel (means [N, 3], quats [N, 4] wxyz) faces the camera of the
+    world-to-camera ``viewmat`` [4, 4], else 0. Surfels are made facing the camera they were
+    seen from; one seen from behind is the back of a surface (a door's front face once the
+    camera sees its inner face) and must not stand in for the surface in front of it, so
+    renders multiply the opacities by this (back-face culling; no gradient through it)."""
+    with torch.no_grad():
+        w, x, y, z = (quats / quats.norm(dim=-1, keepdim=True)).unbind(-1)
+        n = torch.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)  # [N, 3] R e_z
+        cam = -viewmat[:3, :3].T @ viewmat[:3, 3]  # [3] camera centre
+        return ((n * (cam - means)).sum(-1) > 0).to(means.dtype)
 
 
 def posed(means: torch.Tensor, quats: torch.Tensor, part: torch.Tensor, motions: dict, frame: int):

@@ -17,7 +17,7 @@ from video2sim.optimise.classify import decide, enclosing_radius, fit_pitch
 from video2sim.optimise.config import OptimConfig
 from video2sim.optimise.gaussians import Frame, GaussianScene, init_scene
 from video2sim.optimise.losses import motion_loss, normal_loss, rend_loss
-from video2sim.optimise.motion import Ablated, ScrewMotion, posed, relative
+from video2sim.optimise.motion import Ablated, ScrewMotion, facing, posed, relative
 from video2sim.splat import render
 
 
@@ -82,6 +82,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     groups = [{"params": [p["means"]], "lr": cfg.lr_means * extent}, {"params": [p["quats"]], "lr": cfg.lr_quats},
               {"params": [p["scales"]], "lr": cfg.lr_scales}, {"params": [p["opacity"]], "lr": cfg.lr_opacity},
               {"params": [p["colors"]], "lr": cfg.lr_colors}]
+    n_scene_groups = len(groups)  # the motion groups follow
     for m in motions.values():
         groups += [{"params": [m.direction], "lr": cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
                    {"params": [m.dphi], "lr": cfg.lr_dphi if cfg.joint_param == "increments" else cfg.lr_phi},
@@ -104,9 +105,10 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             if cfg.use_axis_init and cfg.motion_inlier_frac is not None:
                 ok &= _init_inliers(parts[k - 1], Xt, cfg.motion_inlier_frac * radius[k])
             trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(ok, device=dev))
-    data = {"img": img, "nrm": nrm, "view": view, "Ks": Ks, "w": w, "h": h, "bg": bg, "trk": trk}
-    history, judged = [], {}
     init_joints = cfg.joint_init == "init" and cfg.use_axis_init
+    data = {"img": img, "nrm": nrm, "view": view, "Ks": Ks, "w": w, "h": h, "bg": bg, "trk": trk,
+            "cull": cfg.cull_back_faces and init_joints}
+    history, judged = [], {}
     held = 1  # frames up to this one are in the sampled window
     warmup = cfg.frame_warmup_frac_init if init_joints else cfg.frame_warmup_frac
     bar = tqdm(range(cfg.iterations), desc="optimise", disable=not progress, dynamic_ncols=True)
@@ -115,7 +117,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         if it == cfg.iter_judge:
             judged = _judge(scene, motions, radius, cfg, data, stats)
         hi_frame = n - 1 if warmup <= 0 else max(1, min(n - 1, int(round((n - 1) * (it + 1) / (warmup * cfg.iterations)))))
-        if hi_frame > held and not init_joints:  # frames entering the window start where its last frame is
+        if hi_frame > held:  # frames entering the window start where its last frame is (+ their initial steps)
             for m in motions.values():
                 m.hold_from(held, hi_frame)
             held = hi_frame
@@ -127,8 +129,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             if not (cfg.use_rend or cfg.use_normal):
                 break
             mu, qu = posed(scene.means, scene.quats, scene.part, motions, int(f))
-            out = render(mu, qu, scales, opacities, scene.colors, view[f], Ks[f], w, h, sh_degree=scene.sh_degree,
-                         background=bg, backend=cfg.backend)
+            out = _draw(mu, qu, scales, opacities, scene, view[f], Ks[f], w, h, bg, cfg, data["cull"])
             if cfg.use_rend:
                 l_r = l_r + rend_loss(out["rgb"], img[f], cfg.lambda_dssim) / 2
             if cfg.use_normal:
@@ -146,8 +147,9 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        for g, lr0 in zip(opt.param_groups, base_lr):
-            g["lr"] = lr0 * gamma ** (it + 1)
+        frozen = init_joints and it + 1 < cfg.motion_freeze_frac * cfg.iterations  # appearance first: OptimConfig
+        for i, (g, lr0) in enumerate(zip(opt.param_groups, base_lr)):
+            g["lr"] = 0.0 if frozen and i >= n_scene_groups else lr0 * gamma ** (it + 1)
         for k, m in motions.items():
             m.project_point(_t(centre[k], dev))
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
@@ -187,6 +189,16 @@ def _init_inliers(pm: PartMotion, Xt: np.ndarray, tol: float) -> np.ndarray:
     return ok
 
 
+def _draw(mu, qu, scales, opacities, scene: GaussianScene, view, K, w: int, h: int, bg, cfg: OptimConfig,
+          cull: bool) -> dict:
+    """Render posed surfels mu [N, 3], qu [N, 4]; with ``cull`` a surfel seen from behind is not
+    drawn (motion.facing)."""
+    if cull:
+        opacities = opacities * facing(mu, qu, view)
+    return render(mu, qu, scales, opacities, scene.colors, view, K, w, h, sh_degree=scene.sh_degree, background=bg,
+                  backend=cfg.backend)
+
+
 def _trunc(cfg: OptimConfig, radius: float) -> float | None:
     """The motion loss' per-point cap for a part of enclosing radius ``radius``."""
     return None if cfg.motion_trunc_frac is None else cfg.motion_trunc_frac * radius
@@ -223,8 +235,8 @@ def explained(scene: GaussianScene, motions: dict, radius: dict, data: dict, cfg
 
     def draw(mo, f):
         mu, qu = posed(scene.means, scene.quats, scene.part, mo, int(f))
-        return render(mu, qu, scales, opac, scene.colors, data["view"][f], data["Ks"][f], data["w"], data["h"],
-                      sh_degree=scene.sh_degree, background=data["bg"], backend=cfg.backend)
+        return _draw(mu, qu, scales, opac, scene, data["view"][f], data["Ks"][f], data["w"], data["h"], data["bg"], cfg,
+                     data["cull"])
 
     def track_loss(m, k, f):
         if k not in data["trk"]:

@@ -90,6 +90,10 @@ class OptimConfig:
     # its axis
     motion_share_weight: bool = True  # weight a pair's motion loss by the share of the part's tracks valid in
     # both frames (a handful of surviving, often astray, tracks of a door seen edge-on weigh little)
+    # frames where a hinged part shows only its other side (optimise/turned.py)
+    refit_turned: bool = True  # chain their angles over the labelled depth points (sample cabinet door, fast:
+    # per-frame angle error 2.80 -> 1.06 deg; fridge_sensor_s0 door_l 6.73 -> 4.67, freezer 2.73 -> 2.87)
+    turned_min_share: float = 0.5  # a frame with less of the part's frame-0 surface facing its camera
     # runtime
     device: str = "cpu"
     backend: str = "auto"

@@ -123,10 +123,15 @@ def facing(means: torch.Tensor, quats: torch.Tensor, viewmat: torch.Tensor) -> t
     camera sees its inner face) and must not stand in for the surface in front of it, so
     renders multiply the opacities by this (back-face culling; no gradient through it)."""
     with torch.no_grad():
-        w, x, y, z = (quats / quats.norm(dim=-1, keepdim=True)).unbind(-1)
-        n = torch.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)  # [N, 3] R e_z
         cam = -viewmat[:3, :3].T @ viewmat[:3, 3]  # [3] camera centre
-        return ((n * (cam - means)).sum(-1) > 0).to(means.dtype)
+        return ((surfel_normals(quats) * (cam - means)).sum(-1) > 0).to(means.dtype)
+
+
+def surfel_normals(quats: torch.Tensor) -> torch.Tensor:
+    """Unit normals R e_z [N, 3] of surfels with wxyz quaternions quats [N, 4] (no gradient)."""
+    with torch.no_grad():
+        w, x, y, z = (quats / quats.norm(dim=-1, keepdim=True)).unbind(-1)
+        return torch.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
 
 
 def posed(means: torch.Tensor, quats: torch.Tensor, part: torch.Tensor, motions: dict, frame: int):

@@ -18,9 +18,39 @@ from video2sim.optimise.train import OptimResult, optimise
 
 
 def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> OptimResult:
-    """Refine an InitResult (parts, labels = segmentation, tracks) on a Capture."""
+    """Refine an InitResult (parts, labels = segmentation, tracks) on a Capture; then the
+    frames where a hinged part shows only its other side (optimise/turned.py)."""
     frames = load_frames(cap, init_res.labels, cfg.downscale)
-    return optimise(frames, init_res.parts, init_res.tracks, cfg, progress)
+    res = optimise(frames, init_res.parts, init_res.tracks, cfg, progress)
+    if cfg.refit_turned:
+        refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
+    return res
+
+
+def refit_turned(cap, labels: list[np.ndarray], res: OptimResult, min_share: float) -> None:
+    """turned.refit_turned_away on every retained R part of ``res`` (in place), with the
+    part's trained Gaussians as its frame-0 surface and the init label maps [H, W] (input
+    part ids) with the capture's depth as each frame's points; res.stats["turned"] = {part
+    id: frames changed}."""
+    from video2sim.optimise.motion import surfel_normals
+    from video2sim.optimise.turned import facing_share, label_points, refit_turned_away
+
+    c2w = cap.c2w_cv
+    means = res.scene.means.detach().cpu().numpy()  # [N, 3]
+    normals = surfel_normals(res.scene.quats).cpu().numpy().astype(np.float64)  # [N, 3]
+    part = res.scene.part.cpu().numpy()
+    done = {}
+    for k, (pm, old) in enumerate(zip(res.parts, res.kept), start=1):
+        sel = part == k
+        if pm.motion_type != "R" or sel.sum() < 10:
+            continue
+        share = facing_share(means[sel], normals[sel], pm, c2w)
+        if not (share[1:] < min_share).any():
+            continue
+        pts = [label_points(cap.depth(t), cap.K_of(t), c2w[t], labels[t] == old) for t in range(cap.num_frames)]
+        res.parts[k - 1], changed = refit_turned_away(pm, share, pts, min_share)
+        done[str(k)] = changed
+    res.stats["turned"] = done
 
 
 def relabel(labels: list[np.ndarray], kept: list[int]) -> list[np.ndarray]:

@@ -30,33 +30,29 @@ class ScrewMotion(torch.nn.Module):
         self.direction = torch.nn.Parameter(torch.tensor(d, dtype=torch.float32))
         self.point = torch.nn.Parameter(torch.tensor(np.asarray(point), dtype=torch.float32))
 
-        def values(v):  # [N] cumulative from frame 0 -> the [N-1] parameters
-            if v is None:
-                return np.zeros(num_frames - 1)
-            v = np.asarray(v, np.float64) - float(v[0])
-            return np.diff(v) if param == "increments" else v[1:]
-
-        self.dphi = torch.nn.Parameter(torch.tensor(values(phi), dtype=torch.float32))
-        self.dalpha = torch.nn.Parameter(torch.tensor(values(alpha), dtype=torch.float32))
-        # the initial cumulative values [N] (zero without): frames entering the warm-up window keep their steps
-        cum = lambda v: np.zeros(num_frames) if v is None else np.asarray(v, np.float64) - float(v[0])  # noqa: E731
-        self.register_buffer("phi_init", torch.tensor(cum(phi), dtype=torch.float32))
-        self.register_buffer("alpha_init", torch.tensor(cum(alpha), dtype=torch.float32))
+        # the initial cumulative values [N] from frame 0 (zero without): the parameters start there, and
+        # frames entering the warm-up window keep their steps (hold_from)
+        cum = lambda v: torch.zeros(num_frames, dtype=torch.float64) if v is None else torch.tensor(  # noqa: E731
+            np.asarray(v, np.float64) - float(v[0]))
+        phi64, alpha64 = cum(phi), cum(alpha)  # [N] float64: the steps are taken before rounding
+        self.register_buffer("phi_init", phi64.float())
+        self.register_buffer("alpha_init", alpha64.float())
+        self.dphi = torch.nn.Parameter(self._params_of(phi64).float())
+        self.dalpha = torch.nn.Parameter(self._params_of(alpha64).float())
         self.rotates = True  # False after the judgement for T parts
         self.slides = True  # False for R parts
 
-    def joint_params(self) -> list[torch.nn.Parameter]:
-        return [self.dphi, self.dalpha]
+    def _params_of(self, v: torch.Tensor) -> torch.Tensor:
+        """Cumulative values [N] (v[0] taken as the zero) -> the [N-1] parameters of self.param."""
+        v = v - v[0]
+        return torch.diff(v) if self.param == "increments" else v[1:].clone()
 
     @torch.no_grad()
     def set_joints(self, phi: torch.Tensor | None = None, alpha: torch.Tensor | None = None) -> None:
         """Overwrite the joint values with cumulative phi / alpha [N] (phi[0] taken as the zero)."""
         for v, par in ((phi, self.dphi), (alpha, self.dalpha)):
-            if v is None:
-                continue
-            v = torch.as_tensor(v, dtype=par.dtype, device=par.device)
-            v = v - v[0]
-            par.copy_(torch.diff(v) if self.param == "increments" else v[1:])
+            if v is not None:
+                par.copy_(self._params_of(torch.as_tensor(v, dtype=par.dtype, device=par.device)))
 
     @torch.no_grad()
     def hold_from(self, start: int, stop: int) -> None:

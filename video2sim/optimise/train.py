@@ -65,6 +65,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     P0 = scene.means.detach()
     lo, hi = np.percentile(P0.cpu().numpy(), [2, 98], axis=0)
     extent = float(np.linalg.norm(hi - lo) / 2)
+    init_joints = cfg.joint_init == "init" and cfg.use_axis_init  # joint values start from the init's
     motions: dict[int, ScrewMotion] = {}
     radius, centre = {}, {}
     for k, pm in enumerate(parts, start=1):
@@ -74,7 +75,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         centre[k] = np.median(pts, axis=0)
         radius[k] = enclosing_radius(pts)
         d, q = (pm.direction, pm.point) if cfg.use_axis_init else _default_axis(frames[0], centre[k])
-        init_joints = cfg.joint_init == "init" and cfg.use_axis_init
         phi0, alpha0 = (pm.phi, pm.alpha) if init_joints else (None, None)
         motions[k] = ScrewMotion(d, q, n, phi0, alpha0, param=cfg.joint_param).to(dev)
         motions[k].project_point(_t(centre[k], dev))
@@ -105,7 +105,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             if cfg.use_axis_init and cfg.motion_inlier_frac is not None:
                 ok &= _init_inliers(parts[k - 1], Xt, cfg.motion_inlier_frac * radius[k])
             trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(ok, device=dev))
-    init_joints = cfg.joint_init == "init" and cfg.use_axis_init
     data = {"img": img, "nrm": nrm, "view": view, "Ks": Ks, "w": w, "h": h, "bg": bg, "trk": trk,
             "cull": cfg.cull_back_faces and init_joints}
     history, judged = [], {}

@@ -8,20 +8,15 @@ import json
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from exporters import export_all
-from video2sim.articulation import ArticulatedModel, build_model, load_ground_truth_parts
+from video2sim.articulation import ArticulatedModel, from_ground_truth
 from video2sim.collision import CollisionConfig
 from video2sim.geometry import rotation_about
 
 
 def gt_mesh_model(capture: Path) -> ArticulatedModel:
-    parts, gt = load_ground_truth_parts(capture)
-    meshes = {0: trimesh.load(capture / gt["static_mesh"], force="mesh")}
-    for p in gt["parts"]:
-        meshes[p["id"]] = trimesh.load(capture / p["mesh"], force="mesh")
-    return build_model(gt["category"], parts, meshes, CollisionConfig(method="hull"))
+    return from_ground_truth(capture, collision=CollisionConfig(method="hull"), true_meshes=True)
 
 
 def write_asset(model: ArticulatedModel, out: Path) -> Path:

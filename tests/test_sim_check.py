@@ -197,6 +197,34 @@ def test_exported_sample_passes(tmp_path):
             assert s["iou_mean"] >= 0.9, (name, s["iou_mean"])
 
 
+@pytest.mark.parametrize("category", sorted(__import__("video2sim.synth", fromlist=["CATEGORIES"]).CATEGORIES))
+def test_every_category_ground_truth_passes(category, synth_capture, tmp_path):
+    """Issue 7's first acceptance item on every synthetic category: the asset exported
+    from ground truth (true meshes and joints, `export --from-ground-truth --true-meshes`)
+    passes the whole check (replay, physics under noise, cross-simulator poses) with every
+    moving link's mean replay IoU >= 0.95 (threshold 0.9; the same renderer drew the masks,
+    so only the mesh files' float rounding and collision hulls differ)."""
+    cap = synth_capture(category, frames=20, width=160, height=120)
+    asset = tmp_path / "asset"
+    assert cli_main(["export", "--from-ground-truth", str(cap), "--true-meshes", "--out", str(asset),
+                     "--collision", "hull", "--formats", "urdf,mjcf,usd", "--quiet"]) == 0
+    assert json.loads((asset / "asset.json").read_text())["source"]["meshes"] == "true"
+    rep = run_check(asset, cap, cfg=_cfg())
+    assert rep["passed"], rep["failures"]
+    gt = json.loads((cap / "ground_truth.json").read_text())
+    parts = {n: s for n, s in rep["replay"]["links"].items() if s["role"] == "part"}
+    assert len(parts) == len(gt["parts"])
+    for name, s in parts.items():
+        assert s["iou_mean"] >= 0.95, (category, name, s["iou_mean"])
+
+
+def test_true_meshes_needs_ground_truth(tmp_path, capsys):
+    """--true-meshes with an analysis folder is a one-line user error naming the fix."""
+    assert cli_main(["export", str(tmp_path), "--true-meshes", "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--from-ground-truth" in err[0]
+
+
 def test_tolerant_iou_forgives_one_pixel_on_slivers_only():
     """A 3-px-wide sliver (a door seen edge-on) shifted by 1 px: plain IoU 0.5, with the
     1-px boundary tolerance 1.0; shifted by 3 px they share nothing (0 either way); a

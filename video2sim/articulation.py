@@ -591,24 +591,50 @@ def from_ground_truth(
     build: BuildConfig | None = None,
     with_scene: bool = False,
     progress: bool = False,
+    true_meshes: bool = False,
 ) -> ArticulatedModel:
-    """Model of a synthetic capture from its ground-truth motions; the meshes are fused
-    from the capture's depth and ground-truth masks (the real meshing path), not copied."""
+    """Model of a synthetic capture from its ground-truth motions. The meshes are fused
+    from the capture's depth and ground-truth masks (the real meshing path), or, with
+    ``true_meshes``, the scene's own geometry (``gt_meshes/``): the asset the check must
+    pass, free of meshing error."""
     from video2sim.capture import load_transforms
-    from video2sim.meshing import mesh_links
 
     capture = load_transforms(capture_dir)
     parts, gt = load_ground_truth_parts(capture_dir)
     if gt.get("num_frames") not in (None, capture.num_frames):
         raise UserError(f"{capture_dir}: ground_truth.json has {gt.get('num_frames')} frames, "
                         f"transforms.json {capture.num_frames}: regenerate the capture")
-    if progress:
-        print(f"meshing {len(parts) + 1} links (TSDF fusion of {capture.num_frames} frames)")
-    meshes = mesh_links(capture, parts, capture.gt_mask, meshing, with_scene=with_scene)
-    env = meshes.pop("scene", None)
+    if true_meshes:
+        meshes, env = _true_meshes(Path(capture_dir), gt, with_scene)
+    else:
+        from video2sim.meshing import mesh_links
+
+        if progress:
+            print(f"meshing {len(parts) + 1} links (TSDF fusion of {capture.num_frames} frames)")
+        meshes = mesh_links(capture, parts, capture.gt_mask, meshing, with_scene=with_scene)
+        env = meshes.pop("scene", None)
     name = str(gt.get("category") or Path(capture_dir).name)
     return build_model(name, parts, meshes, collision, build, environment=env,
-                       meta={"source": "ground_truth", "capture": str(capture_dir)}, progress=progress)
+                       meta={"source": "ground_truth", "capture": str(capture_dir),
+                             "meshes": "true" if true_meshes else "fused"}, progress=progress)
+
+
+def _true_meshes(capture_dir: Path, gt: dict, with_scene: bool) -> tuple[dict, "trimesh.Trimesh | None"]:
+    """``{0: static object, k: part k}`` world-frame frame-0 meshes a synthetic capture
+    ships (and its room, ``with_scene``)."""
+    import trimesh
+
+    def load(rel: str | None, what: str) -> trimesh.Trimesh:
+        path = capture_dir / rel if rel else None
+        if path is None or not path.exists():
+            raise UserError(f"{capture_dir}: ground_truth.json names no {what} mesh file ({rel!r}): "
+                            "regenerate the capture with video2sim synth, or drop --true-meshes")
+        return trimesh.load(path, force="mesh")
+
+    meshes = {0: load(gt.get("static_mesh"), "static")}
+    for q in gt["parts"]:
+        meshes[int(q["id"])] = load(q.get("mesh"), f"part {q.get('id')}")
+    return meshes, load(gt.get("scene_mesh"), "scene") if with_scene else None
 
 
 def from_analysis(

@@ -27,6 +27,8 @@ def register(sub) -> None:
     p = sub.add_parser("export", help="write URDF / MJCF / USD / SDFormat assets from an analysis or ground truth")
     p.add_argument("analysis", nargs="?", help="analysis folder (holds analysis.json and segmentation/)")
     p.add_argument("--from-ground-truth", metavar="CAPTURE", help="use a synthetic capture's ground_truth.json instead")
+    p.add_argument("--true-meshes", action="store_true",
+                   help="with --from-ground-truth: the capture's own meshes (gt_meshes/) instead of fusing depth")
     p.add_argument("--capture", help="the capture that was analysed (default: analysis.json's 'capture' entry)")
     p.add_argument("--out", required=True, help="asset folder to write")
     p.add_argument("--formats", default=",".join(FORMATS), help=f"comma-separated subset of {','.join(FORMATS)}")
@@ -80,6 +82,8 @@ def run(args) -> int:
     formats = parse_formats(args.formats)
     if bool(args.analysis) == bool(args.from_ground_truth):
         raise UserError("pass either ANALYSIS_DIR or --from-ground-truth CAPTURE (exactly one)")
+    if args.true_meshes and not args.from_ground_truth:
+        raise UserError("--true-meshes needs --from-ground-truth CAPTURE (an analysis has no true meshes)")
     out = Path(args.out)
     if out.exists() and not args.force:
         raise UserError(f"{out} exists: pass --force to replace it or choose another --out")
@@ -89,7 +93,8 @@ def run(args) -> int:
         src = Path(args.from_ground_truth)
         if not src.is_dir():
             raise UserError(f"{src} is not a folder: pass a capture written by `video2sim synth`")
-        model = articulation.from_ground_truth(src, mc, cc, bc, with_scene=args.with_scene, progress=not args.quiet)
+        model = articulation.from_ground_truth(src, mc, cc, bc, with_scene=args.with_scene,
+                                             progress=not args.quiet, true_meshes=args.true_meshes)
     else:
         adir = Path(args.analysis)
         capture = args.capture

@@ -89,3 +89,44 @@ def test_spread_order_visits_every_view_once():
         order = carving._spread(n)
         assert sorted(order.tolist()) == list(range(n))
     assert carving._spread(8).tolist()[:3] == [0, 4, 2]
+
+
+@pytest.fixture(scope="module")
+def lever_views():
+    """[views]: a faucet-lever-like part (a 1.8x11x1.4 cm bar on a hub 3.2 cm across and
+    1.6 cm tall) on a post, seen at 0.6 m with 3.3 mm pixels by 20 cameras on a 140 degree
+    arc in front of it (the hub's back is never seen), sensor depth."""
+    w, h = 128, 96
+    k = np.array([[180.0, 0, w / 2], [0, 180.0, h / 2], [0, 0, 1]])
+    bar = trimesh.creation.box(extents=(0.018, 0.11, 0.014))
+    bar.apply_translation([0, -0.05, 0])
+    lever = trimesh.util.concatenate([bar, trimesh.creation.cylinder(radius=0.016, height=0.016)])
+    post = trimesh.creation.box(extents=(0.03, 0.03, 0.3))
+    post.apply_translation([0, 0, -0.158])
+    scene = trimesh.util.concatenate([lever, post])
+    rng = np.random.default_rng(0)
+    views = []
+    for a in np.radians(np.linspace(-70, 70, 20)):
+        c2w = look_at(np.array([0.6 * np.sin(a), -0.48 * np.cos(a), 0.35]), [0, -0.03, 0])
+        z_all = render_depth(scene, k, c2w, w, h)
+        z_lever = render_depth(lever, k, c2w, w, h)
+        mask = (z_lever > 0) & (np.abs(z_lever - z_all) < 1e-4)
+        d = sensor_depth(z_all, rng)
+        views.append(LinkView(np.where(mask, d, 0).astype(np.float32), k, c2w, None, mask, d))
+    return views
+
+
+def test_silhouette_free_space_fills_out_a_small_parts_silhouettes(lever_views):
+    """Fused (3 mm voxels, carved) from the masked depth alone, the lever stops short of its
+    rims where its sides were never measured (mean silhouette IoU 0.80, worst view 0.59);
+    with the silhouettes' free space fused too the mean is >= 0.85 and the worst view
+    >= 0.75, better by >= 0.04 and >= 0.15."""
+    w, h = 128, 96
+    filled, _ = carving.fill_views(lever_views, 0.003)
+    iou = {}
+    for fs in (False, True):
+        m = mesh_from_views(filled, MeshingConfig(voxel_size=0.003, free_space=fs), trunc=0.02)
+        r = [render_depth(m, v.K, v.c2w_cv, w, h) > 0 for v in lever_views]
+        iou[fs] = np.array([(a & v.mask).sum() / (a | v.mask).sum() for a, v in zip(r, lever_views)])
+    assert iou[True].mean() >= 0.85 and iou[True].min() >= 0.75, (iou[True].round(3), iou[False].round(3))
+    assert iou[True].mean() >= iou[False].mean() + 0.04 and iou[True].min() >= iou[False].min() + 0.15, iou

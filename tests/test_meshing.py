@@ -232,3 +232,70 @@ def test_ground_truth_meshing_base(tmp_path_factory, category):
     for k, r in errs.items():
         assert r["observed"] > 200, (k, r)
         assert r["chamfer"] <= 0.01 and r["accuracy"] <= 0.005, (k, r)
+
+
+def test_fusion_reaches_a_small_parts_rims():
+    """A 20x20 cm plate 1 m in front of one camera (1 cm pixels), fused at 1 mm voxels,
+    reaches its true edges within 1.5 voxels on every side; open3d's own block allocation
+    (every 4th pixel) left it 12 mm short all round."""
+    from video2sim.meshing import fuse
+
+    K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
+    d = np.zeros((48, 64), np.float32)
+    d[14:34, 22:42] = 1.0  # pixels 22..41 cover x in [-0.1, 0.1) at 1 m
+    m = fuse([LinkView(d, K, np.eye(4))], 0.001, 0.004, 5.0, 0.5)
+    assert np.abs(m.bounds[:, :2] - [[-0.1, -0.1], [0.1, 0.1]]).max() <= 0.0015, m.bounds
+
+
+def test_link_voxel_size_follows_the_pixel_width():
+    """A link 0.6 m from a camera with fx = 200 (3 mm pixels) is fused at 3 mm voxels; one at
+    2 m keeps voxel_size (5 mm); one at 0.2 m stops at min_voxel_size (2 mm)."""
+    from video2sim.meshing import link_voxel_size
+
+    K = np.array([[200.0, 0, 32], [0, 200.0, 24], [0, 0, 1]])
+    cfg = MeshingConfig()
+    for z, want in ((0.6, 0.003), (2.0, cfg.voxel_size), (0.2, cfg.min_voxel_size)):
+        d = np.zeros((48, 64), np.float32)
+        d[10:20, 10:20] = z
+        assert link_voxel_size([LinkView(d, K, np.eye(4))], cfg) == pytest.approx(want, abs=1e-9)
+
+
+class _StubCapture:
+    """One frame of a capture: a depth map, labels and a camera at the origin."""
+
+    def __init__(self, depth: np.ndarray):
+        self._d = depth
+        self.K = np.array([[100.0, 0, depth.shape[1] / 2], [0, 100.0, depth.shape[0] / 2], [0, 0, 1]])
+        self.c2w_gl = np.eye(4)[None]
+        self.c2w_cv = np.eye(4)[None]
+        self.num_frames = 1
+        self.root = Path(".")
+
+    def depth(self, i):
+        return self._d.copy()
+
+    def image(self, i):
+        return np.zeros(self._d.shape + (3,), np.uint8)
+
+
+def test_eroded_ring_keeps_depth_that_continues_the_link():
+    """A 5-pixel-wide bar (label 0) lying against a neighbour at the same depth (label 2,
+    a contact border without a depth edge): eroding the label drops the bar's outer ring,
+    but the ring pixels whose depth is within rim_keep_tol of their inner neighbours' keep
+    their true depth (1.000 m, exact); a ring pixel 3 cm off (a mixed pixel) stays dropped,
+    and with rim_keep_tol = 0 the whole ring beside the neighbour is lost."""
+    from video2sim.meshing import capture_link_views
+
+    depth = np.full((30, 40), 1.0, np.float32)
+    lab = np.full((30, 40), 2, np.int32)
+    lab[10:20, 10:15] = 0
+    depth[12, 10] = 1.03  # a mixed pixel on the bar's left edge (< the 4 % flying-pixel jump)
+    cap = _StubCapture(depth)
+    ring = (lab == 0) & ~np.pad(np.ones((8, 3), bool), ((11, 11), (11, 26)))
+    out = capture_link_views(cap, [], lambda t: lab, MeshingConfig())[0][0].depth
+    kept = ring.copy()
+    kept[12, 10] = False
+    assert np.all(out[kept] == 1.0), out[10:20, 10:15]
+    assert out[12, 10] == 0
+    plain = capture_link_views(cap, [], lambda t: lab, MeshingConfig(rim_keep_tol=0.0))[0][0].depth
+    assert np.all(plain[ring] == 0) and np.all(plain[(lab == 0) & ~ring] == 1.0)

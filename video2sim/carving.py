@@ -19,7 +19,8 @@ turns that into depth:
    kept voxels must also fall inside the mask in ``min_views`` views;
 3. each mask pixel without depth gets the depth of the first kept voxel along its ray
    (the kept voxels: the link's visual hull, cut by the measured free space).
-The filled views are then TSDF-fused as usual. The hull only gives depth where the
+The filled views are then TSDF-fused as usual, with the silhouettes' free space as well
+(:func:`silhouette_distance`, used by meshing.fuse). The hull only gives depth where the
 sensor gave none, so over-carving (noisy masks) costs fill and never removes measured
 surface; the hull is consistent with every used view's silhouette, so what it adds does
 not stick out of any of them.
@@ -94,6 +95,23 @@ def _spread(n: int) -> np.ndarray:
     return rev[rev < n]
 
 
+def outside(view, cols: np.ndarray, rows: np.ndarray, z: np.ndarray, voxel: float, cfg: CarveConfig,
+            seen_behind: bool = False) -> np.ndarray:
+    """[P] bool: points at pixels (``cols``, ``rows``) [P] and z-depth ``z`` [P] that the
+    view's silhouette puts outside the link: outside its mask, with no measured depth of
+    another surface clearly nearer within ``occluder_px`` (an occluder would hide the
+    link there; sensors drop the depth on both sides of an edge). With ``seen_behind``
+    some depth must have been measured there too (within ``occluder_px``): where none
+    was, an occluder seen edge-on (a neighbouring door) may hide the link."""
+    other = np.where((view.scene_depth > 0) & ~view.mask, view.scene_depth, np.inf)  # [H, W]
+    if cfg.occluder_px:
+        other = ndimage.grey_erosion(other, size=2 * cfg.occluder_px + 1)  # nearest other surface around
+    tol = np.maximum(cfg.occlusion_voxels * voxel, cfg.occlusion_rel * z)
+    o = other[rows, cols]
+    out = ~view.mask[rows, cols] & ~(o < z - tol)
+    return out & np.isfinite(o) if seen_behind else out
+
+
 def carve(grid: Grid, views, cfg: CarveConfig) -> np.ndarray:
     """[M] bool: the grid's candidate voxels that survive carving by the views
     (``LinkView`` with ``mask`` and ``scene_depth``). A silhouette veto is final, so each
@@ -113,18 +131,34 @@ def carve(grid: Grid, views, cfg: CarveConfig) -> np.ndarray:
         sel, ii, jj, zz = _pixels(centres[live], v)
         idx = live[sel]
         m = v.mask[jj, ii]
-        other = np.where((v.scene_depth > 0) & ~v.mask, v.scene_depth, np.inf)
-        if cfg.occluder_px:
-            other = ndimage.grey_erosion(other, size=2 * cfg.occluder_px + 1)  # nearest other surface around
-        tol = np.maximum(cfg.occlusion_voxels * voxel, cfg.occlusion_rel * zz)
-        occluded = other[jj, ii] < zz - tol
-        alive[idx[~m & ~occluded]] = False
+        alive[idx[outside(v, ii, jj, zz, voxel, cfg)]] = False
         inside[idx[m]] += 1
         link_d = v.depth[jj, ii]  # the link's own measured depth (0 where none)
         meas = m & (link_d > 0)
         measured[idx[meas]] += 1
         front[idx[meas & (zz < link_d - cfg.free_voxels * voxel)]] += 1
     return alive & (inside >= cfg.min_views) & (front <= cfg.free_share * measured)
+
+
+def silhouette_distance(points: np.ndarray, views, voxel: float, cfg: CarveConfig | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Per point [M, 3] (link frame): the number of views whose silhouette puts it outside
+    the link with some surface seen behind it (:func:`outside`, ``seen_behind``) [M] int,
+    and a lower bound on its distance to the link [M] (m): the most, over those views, of
+    its distance across the image to the mask, less a pixel (the mask is the silhouette
+    sampled at pixel centres), at its depth."""
+    cfg = cfg or CarveConfig()
+    count = np.zeros(len(points), np.int32)
+    dist = np.zeros(len(points))
+    for v in views:
+        sel, ii, jj, zz = _pixels(points, v)
+        out = outside(v, ii, jj, zz, voxel, cfg, seen_behind=True)
+        edt = ndimage.distance_transform_edt(~v.mask)  # [H, W] px to the nearest mask pixel
+        lat = np.maximum(edt[jj, ii] - 1.0, 0.0) * zz / v.K[0, 0]
+        s = sel[out]
+        count[s] += 1
+        dist[s] = np.maximum(dist[s], lat[out])
+    return count, dist
 
 
 def ray_depth(occupied: np.ndarray, grid: Grid, view, pixels: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

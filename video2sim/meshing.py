@@ -14,7 +14,8 @@ optionally colour), so any source of per-link depth plugs in:
   link's Gaussians and pass those renderings to :func:`mesh_from_views`.
 
 Each link: fuse (open3d tensor ``VoxelBlockGrid``; ``ScalableTSDFVolume`` returns empty
-meshes in open3d 0.20), extract, keep the relevant connected components, simplify to a
+meshes in open3d 0.20; a moving link at voxels no coarser than its pixels,
+:func:`link_voxel_size`, with its silhouettes' free space, :func:`_silhouette_free_space`), extract, keep the relevant connected components, simplify to a
 face budget (fast-simplification) and keep vertex colour. The static base is cropped to
 a box around the moving parts' swept volume (``crop_margin``, grown where the kept base
 reaches it), the room's planes (floor, walls: :func:`_remove_env_planes`) are removed,
@@ -43,11 +44,13 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class MeshingConfig:
-    voxel_size: float = 0.005  # m, moving links and base
-    trunc_voxels: float = 4.0  # TSDF truncation in voxels
+    voxel_size: float = 0.005  # m, moving links and base ...
+    min_voxel_size: float = 0.002  # m: ... a moving link seen finer gets its pixel width, down to this (link_voxel_size)
+    trunc_voxels: float = 4.0  # TSDF truncation in voxels (of voxel_size)
     depth_max: float = 5.0  # m, farther pixels are ignored
     max_views: int = 60  # frames used (evenly subsampled)
     mask_erode_px: int = 1  # drop mixed pixels on label borders ...
+    rim_keep_tol: float = 0.01  # m: ... but keep those within this of the mean of their inner 4-neighbours ...
     fill_rim: bool = True  # ... but give a link's pixels without depth their neighbours' (fill_rim)
     edge_threshold: float = 0.04  # relative depth jump that marks a flying pixel
     weight_threshold: float = 1.5  # min fused observations for a surface voxel
@@ -73,7 +76,8 @@ class MeshingConfig:
     plane_distance_voxels: float = 1.0  # RANSAC inlier distance
     ransac_seed: int = 0
     min_env_region_faces: int = 50  # smaller regions on an environment plane are dropped too
-    carve: bool = True  # moving links: unmeasured mask pixels get the carved hull's depth (carving.py)
+    carve: bool = True  # moving links: unmeasured mask pixels get the carved hull's depth (carving.py) ...
+    free_space: bool = True  # ... and the silhouettes' free space is fused too (fuse)
     scene_voxel_size: float = 0.02
     scene_face_budget: int = 60_000
     block_count: int = 40_000
@@ -93,10 +97,17 @@ class LinkView:
 
 
 def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: float,
-         weight_threshold: float, block_count: int = 40_000) -> trimesh.Trimesh:
-    """TSDF-fuse the views and extract a triangle mesh (vertex colours when given)."""
+         weight_threshold: float, block_count: int = 40_000, free_space: bool = False) -> trimesh.Trimesh:
+    """TSDF-fuse the views and extract a triangle mesh (vertex colours when given).
+
+    Voxel blocks are allocated around every valid pixel's point (open3d's own allocation
+    from a depth image samples every 4th pixel, so a part a few pixels wide -- a faucet
+    lever -- lost its rims). With ``free_space`` and views that carry ``mask`` and
+    ``scene_depth``, the silhouettes bound the TSDF from below as well
+    (:func:`_silhouette_free_space`)."""
     import open3d as o3d
 
+    views = list(views)
     dev = o3d.core.Device("CPU:0")
     vbg = o3d.t.geometry.VoxelBlockGrid(
         attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3d.core.float32,) * 3,
@@ -112,9 +123,12 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
         color = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(col, dtype=np.float32) / 255.0))
         K = o3d.core.Tensor(np.asarray(v.K, np.float64))
         ext = o3d.core.Tensor(np.linalg.inv(v.c2w_cv).astype(np.float64))
+        P = backproject(d, v.K, v.c2w_cv)[(d > 0) & (d <= depth_max)]  # [N, 3]
+        if len(P) == 0:
+            continue
+        pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(P.astype(np.float32)))
         try:
-            blocks = vbg.compute_unique_block_coordinates(depth, K, ext, 1.0, depth_max,
-                                                          trunc_voxel_multiplier=trunc / voxel_size)
+            blocks = vbg.compute_unique_block_coordinates(pcd, trunc_voxel_multiplier=trunc / voxel_size)
         except RuntimeError as exc:  # open3d aborts on a view whose pixels touch no block
             if "No block is touched" not in str(exc):
                 raise
@@ -123,6 +137,8 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
         n += 1
     if n == 0:
         return trimesh.Trimesh()
+    if free_space and all(v.mask is not None and v.scene_depth is not None for v in views):
+        _silhouette_free_space(vbg, views, voxel_size, trunc)
     m = vbg.extract_triangle_mesh(weight_threshold=weight_threshold).to_legacy()
     V, F = np.asarray(m.vertices), np.asarray(m.triangles)
     if len(F) == 0:
@@ -130,6 +146,28 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
     C = (np.clip(np.asarray(m.vertex_colors), 0, 1) * 255).astype(np.uint8) if m.has_vertex_colors() else None
     V, F, C = _canonical_order(V, F, C)
     return trimesh.Trimesh(V, F, vertex_colors=C, process=False)
+
+
+def _silhouette_free_space(vbg, views: list[LinkView], voxel_size: float, trunc: float) -> None:
+    """Silhouettes as TSDF observations, in place: a voxel that some view's silhouette puts
+    outside the link is at least the bound of :func:`carving.silhouette_distance` away
+    from it, so its TSDF is raised to that (over ``trunc``) and a voxel no depth observed
+    gets it with one observation per such view. The masked depth alone says nothing
+    outside the link's pixels: where the link's side was never measured (the back of a
+    faucet lever's hub, seen only from the front) the voxels beyond its rim stayed
+    unobserved, marching cubes stopped a voxel short of the silhouette, and voxels
+    behind a thin part's front (within the truncation) stayed "inside" past its back."""
+    coords, flat = vbg.voxel_coordinates_and_flattened_indices()
+    C = coords.numpy().astype(np.float64)  # [M, 3] voxel positions (link frame)
+    flat = flat.numpy()  # [M] into the flattened attributes
+    tsdf = vbg.attribute("tsdf").numpy().reshape(-1)  # views into the grid's memory
+    weight = vbg.attribute("weight").numpy().reshape(-1)
+    count, dist = carving.silhouette_distance(C, views, voxel_size)  # [M], [M]
+    f = flat[count > 0]
+    bound = np.minimum(dist[count > 0] / trunc, 1.0).astype(np.float32)
+    seen = weight[f] > 0
+    tsdf[f] = np.where(seen, np.maximum(tsdf[f], bound), bound)
+    weight[f] = np.where(seen, weight[f], count[count > 0])
 
 
 def _canonical_order(V: np.ndarray, F: np.ndarray, C: np.ndarray | None):
@@ -198,13 +236,28 @@ def simplify(mesh: trimesh.Trimesh, face_budget: int) -> trimesh.Trimesh:
 
 def mesh_from_views(views: Iterable[LinkView], cfg: MeshingConfig | None = None,
                     keep: Callable[[trimesh.Trimesh], bool] | None = None,
-                    voxel_size: float | None = None, face_budget: int | None = None) -> trimesh.Trimesh:
-    """One link: fuse -> extract -> relevant components -> simplify (colour kept)."""
+                    voxel_size: float | None = None, face_budget: int | None = None,
+                    trunc: float | None = None) -> trimesh.Trimesh:
+    """One link: fuse -> extract -> relevant components -> simplify (colour kept);
+    ``trunc`` defaults to ``trunc_voxels`` voxels."""
     cfg = cfg or MeshingConfig()
     vs = voxel_size or cfg.voxel_size
-    m = fuse(views, vs, cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold, cfg.block_count)
+    m = fuse(views, vs, trunc or cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold, cfg.block_count,
+             cfg.free_space)
     m = keep_components(m, cfg.min_component_fraction, keep, cfg.solid_component_area, cfg.speck_area)
     return simplify(m, face_budget or cfg.face_budget)
+
+
+def link_voxel_size(views: list[LinkView], cfg: MeshingConfig) -> float:
+    """A moving link's voxel: ``voxel_size``, or the width of a pixel at the link's median
+    measured depth where that is finer (down to ``min_voxel_size``): a part only a few
+    pixels wide (a faucet lever, 5 px across) needs its rims placed to a fraction of a
+    pixel, which 5 mm voxels 3 mm pixels apart cannot (replay IoU 0.84 -> 0.9)."""
+    z = np.concatenate([v.depth[v.depth > 0] for v in views] + [np.zeros(0, np.float32)])
+    if len(z) == 0:
+        return cfg.voxel_size
+    foot = float(np.median(z)) / float(np.median([v.K[0, 0] for v in views]))
+    return float(np.clip(foot, cfg.min_voxel_size, cfg.voxel_size))
 
 
 # --------------------------------------------------------------------------- capture views
@@ -280,6 +333,10 @@ def capture_link_views(capture, parts, labels_fn: Callable[[int], np.ndarray], c
             if cfg.mask_erode_px:
                 mask = ndimage.binary_erosion(mask, st, iterations=cfg.mask_erode_px)
             dk = np.where(mask, depth, 0).astype(np.float32)
+            for _ in range(cfg.mask_erode_px + 1 if cfg.rim_keep_tol else 0):  # ring depths that continue the inside
+                inner = fill_rim(dk, full, cfg.edge_threshold)  # [H, W] inner 4-neighbours' mean, 0 where none
+                keep = full & ~mask & (inner > 0) & (np.abs(depth - inner) <= cfg.rim_keep_tol)
+                dk = np.where(keep, depth, dk)  # (passes: a ring's corners have no inner 4-neighbour)
             if cfg.fill_rim:
                 rim = fill_rim(depth, full, cfg.edge_threshold)
                 dk = np.where(rim > 0, rim, dk)
@@ -706,10 +763,11 @@ def mesh_links(capture, parts, labels_fn: Callable[[int], np.ndarray], cfg: Mesh
     views = capture_link_views(capture, parts, labels_fn, cfg)
     out: dict = {}
     for p in parts:
+        vs = link_voxel_size(views[p.id], cfg)
         if cfg.carve:
-            views[p.id], stats = carving.fill_views(views[p.id], cfg.voxel_size)
+            views[p.id], stats = carving.fill_views(views[p.id], vs)
             log.debug("part %s: carved hull %s", p.id, stats)
-        m = mesh_from_views(views[p.id], cfg)
+        m = mesh_from_views(views[p.id], cfg, voxel_size=vs, trunc=cfg.trunc_voxels * cfg.voxel_size)
         if len(m.faces) == 0:
             log.warning("part %s: no surface fused (too few observations)", p.id)
         out[p.id] = m

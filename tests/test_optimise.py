@@ -152,6 +152,28 @@ def test_perturbed_axis_recovered_with_rend_loss_only(synth_capture):
         assert pm.motion_type == gt[k]["motion_type"]
 
 
+def test_frame0_anchors_joint_values(synth_capture):
+    """Sensor-noise cabinet (30 frames), true joints and axes 2 deg off as the init: with frame 0
+    in half of the sampled pairs (OptimConfig.frame0_share, the default) the drawer's 11 frames
+    at rest stay at rest (mean offset under 0.05 cm; measured -0.01, and -0.28 cm with frame 0
+    drawn like any frame) and its per-frame slide error stays under 0.1 cm (0.035; 0.28 without);
+    the door's one rest frame within 0.25 deg (0.10; 0.40 without)."""
+    cap = synth_capture("cabinet", frames=30, width=128, height=96, depth="sensor")
+    _, res, gt = _run(cap, perturb_deg=2.0, iterations=600, iter_judge=300)
+    assert res.kept == [1, 2]
+    for k, pm in zip(res.kept, res.parts):
+        rot = gt[k]["motion_type"] == "R"
+        truth = np.asarray(gt[k]["rotation"] if rot else gt[k]["translation"])
+        s = np.sign(np.dot(pm.direction, gt[k]["axis_direction"]))
+        err = s * np.asarray(pm.phi if rot else pm.alpha) - truth  # [N] rad or m
+        rest = np.flatnonzero(np.abs(truth) < 1e-9)[1:]
+        assert len(rest) >= 1
+        if rot:
+            assert abs(np.degrees(err[rest].mean())) < 0.25, np.degrees(err[rest])
+        else:
+            assert abs(err[rest].mean()) < 5e-4 and np.abs(err).mean() < 1e-3, (err[rest], np.abs(err).mean())
+
+
 def test_zero_joints_prune_static_part_and_classify(synth_capture):
     """Full losses from zero joint values (paper Sec. 5.4) and a mis-segmented static box:
     door R, drawer T, the box pruned; the door's axis back under 1.5 deg, the drawer's

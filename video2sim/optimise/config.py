@@ -22,6 +22,14 @@ class OptimConfig:
     # fraction of the iterations while the Gaussians' appearance and geometry settle (fast, real init, sensor, 0 -> 0.2: sample cabinet door
     # PE 1.18 -> 0.23 cm, drawer AE 3.36 -> 1.42 deg; drawer_sensor_s0 per-frame slide error 0.14-0.35 -> 0.05-0.17
     # cm). From a far-off axis (10 deg) it hurts: the Gaussians settle to the wrong motion first
+    frame0_share: float = 0.5  # share of the iterations whose frame pair (A, B) includes frame 0. Frame 0 is the
+    # canonical state (joints fixed at 0) and the only anchor of the joint values: drawn like any frame (1 in 60) it
+    # let every later frame drift together (door_sensor_s0, fast: frames 1-6, where the door is at rest, +0.78 deg;
+    # fridge doors +-1.9 to 2.6 deg). 0 -> 0.5 (fast, real init, sensor): rest-frame offset door 0.78 -> 0.13 deg,
+    # per-frame joint error door 1.75 -> 1.46 deg, fridge 2.49/4.77/2.06 -> 2.05/4.44/1.38 deg, drawer_sensor_s0
+    # (6 drawers) 0.32 -> 0.15 cm; axes about unchanged (AE door 0.21 -> 0.25, drawers 0.35 -> 0.35 deg). Only
+    # without a frame warm-up window (the default from init joints): a window samples frame 0 often early on, and
+    # with it the rend-only 10-deg test's drawer ended 3.6 -> 4.04 deg
     seed: int = 0
     # loss weights (paper Sec. 5.4)
     lambda_rend: float = 500.0

@@ -121,6 +121,8 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
                 m.hold_from(held, hi_frame)
             held = hi_frame
         a, b = rng.choice(hi_frame + 1, 2, replace=False)
+        if warmup <= 0 and cfg.frame0_share > 0 and rng.random() < cfg.frame0_share and b != 0:
+            a = 0  # the canonical frame anchors the joint values (OptimConfig.frame0_share)
         opacities = torch.sigmoid(scene.opacity_logits)
         scales = scene.log_scales.exp()
         l_r = l_n = l_m = torch.zeros((), device=dev)

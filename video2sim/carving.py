@@ -101,15 +101,17 @@ def outside(view, cols: np.ndarray, rows: np.ndarray, z: np.ndarray, voxel: floa
     view's silhouette puts outside the link: outside its mask, with no measured depth of
     another surface clearly nearer within ``occluder_px`` (an occluder would hide the
     link there; sensors drop the depth on both sides of an edge). With ``seen_behind``
-    some depth must have been measured there too (within ``occluder_px``): where none
-    was, an occluder seen edge-on (a neighbouring door) may hide the link."""
+    the other surfaces measured there (within ``occluder_px``) must also all lie clearly
+    behind the point: where none was measured, an occluder seen edge-on (a neighbouring
+    door) may hide the link, and one at the point's depth may be the link itself,
+    mislabelled (estimated masks: the sample cabinet's drawer grew 3.5 cm and jammed)."""
     other = np.where((view.scene_depth > 0) & ~view.mask, view.scene_depth, np.inf)  # [H, W]
     if cfg.occluder_px:
         other = ndimage.grey_erosion(other, size=2 * cfg.occluder_px + 1)  # nearest other surface around
     tol = np.maximum(cfg.occlusion_voxels * voxel, cfg.occlusion_rel * z)
     o = other[rows, cols]
     out = ~view.mask[rows, cols] & ~(o < z - tol)
-    return out & np.isfinite(o) if seen_behind else out
+    return out & np.isfinite(o) & (o > z + tol) if seen_behind else out
 
 
 def carve(grid: Grid, views, cfg: CarveConfig) -> np.ndarray:

@@ -19,6 +19,7 @@ from sim_check_helpers import gt_mesh_model, swap_type, tilt_axis, write_asset
 from sim_checks import CheckConfig, run_check
 from video2sim.cli import main as cli_main
 from video2sim.errors import UserError
+from video2sim.synth import CATEGORIES
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = dict(frames=20, width=128, height=96)
@@ -197,7 +198,7 @@ def test_exported_sample_passes(tmp_path):
             assert s["iou_mean"] >= 0.9, (name, s["iou_mean"])
 
 
-@pytest.mark.parametrize("category", sorted(__import__("video2sim.synth", fromlist=["CATEGORIES"]).CATEGORIES))
+@pytest.mark.parametrize("category", sorted(CATEGORIES))
 def test_every_category_ground_truth_passes(category, synth_capture, tmp_path):
     """Issue 7's first acceptance item on every synthetic category: the asset exported
     from ground truth (true meshes and joints, `export --from-ground-truth --true-meshes`)
@@ -223,6 +224,18 @@ def test_true_meshes_needs_ground_truth(tmp_path, capsys):
     assert cli_main(["export", str(tmp_path), "--true-meshes", "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--from-ground-truth" in err[0]
+
+
+def test_true_meshes_missing_file(synth_capture, tmp_path, capsys):
+    """A capture whose part mesh file is gone: one-line error naming the file and the fix."""
+    cap = tmp_path / "cap"
+    shutil.copytree(synth_capture("cabinet", **SMALL), cap)
+    (cap / "gt_meshes" / "part_1.obj").unlink()
+    assert cli_main(["export", "--from-ground-truth", str(cap), "--true-meshes", "--out", str(tmp_path / "a"),
+                     "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "part_1.obj" in err[0] and "--true-meshes" in err[0], err
+    assert not (tmp_path / "a").exists()
 
 
 def test_tolerant_iou_forgives_one_pixel_on_slivers_only():

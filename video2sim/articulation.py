@@ -627,7 +627,7 @@ def _true_meshes(capture_dir: Path, gt: dict, with_scene: bool) -> tuple[dict, "
     def load(rel: str | None, what: str) -> trimesh.Trimesh:
         path = capture_dir / rel if rel else None
         if path is None or not path.exists():
-            raise UserError(f"{capture_dir}: ground_truth.json names no {what} mesh file ({rel!r}): "
+            raise UserError(f"{capture_dir}: the {what} mesh {rel!r} named in ground_truth.json is missing: "
                             "regenerate the capture with video2sim synth, or drop --true-meshes")
         return trimesh.load(path, force="mesh")
 

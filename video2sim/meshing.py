@@ -15,8 +15,8 @@ optionally colour), so any source of per-link depth plugs in:
 
 Each link: fuse (open3d tensor ``VoxelBlockGrid``; ``ScalableTSDFVolume`` returns empty
 meshes in open3d 0.20; a moving link at voxels no coarser than its pixels,
-:func:`link_voxel_size`, with its silhouettes' free space, :func:`_silhouette_free_space`), extract, keep the relevant connected components, simplify to a
-face budget (fast-simplification) and keep vertex colour. The static base is cropped to
+:func:`link_voxel_size`, with its silhouettes' free space, :func:`_silhouette_free_space`),
+extract, keep the relevant connected components, simplify to a face budget (fast-simplification) and keep vertex colour. The static base is cropped to
 a box around the moving parts' swept volume (``crop_margin``, grown where the kept base
 reaches it), the room's planes (floor, walls: :func:`_remove_env_planes`) are removed,
 and only components attached to the moving parts (near them, near a rotating part's

@@ -70,6 +70,8 @@ def test_static_video_is_a_clear_error(synth_capture, tmp_path):
 
 @pytest.mark.parametrize("breakage", ["no_poses", "no_depth"])
 def test_missing_poses_or_depth_is_a_clear_error(synth_capture, tmp_path, breakage):
+    """Without depth: a clear error. Without poses, they are estimated (tests/test_estimated_poses.py);
+    this 6-frame cabinet is then too short to find its part, which is a clear one-line error too."""
     src = synth_capture("cabinet", frames=6, width=96, height=72, depth="sensor")
     cap = tmp_path / "cap"
     shutil.copytree(src, cap)
@@ -79,7 +81,8 @@ def test_missing_poses_or_depth_is_a_clear_error(synth_capture, tmp_path, breaka
     (cap / "transforms.json").write_text(json.dumps(tf))
     proc = _analyze(cap, tmp_path / "pred")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert ("poses" if breakage == "no_poses" else "depth") in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0
+    assert ("no moving part" if breakage == "no_poses" else "depth") in proc.stderr
 
 
 def test_analyze_reads_a_record3d_export(synth_capture, tmp_path):

@@ -15,6 +15,7 @@ from video2sim.atomic import write_atomically
 from video2sim.capture import Capture, write_label_map
 from video2sim.errors import UserError
 from video2sim.flow import make_flow
+from video2sim.geometry import GL_TO_CV
 from video2sim.initialise import (
     AxisConfig,
     PartMotion,
@@ -38,6 +39,13 @@ class InitConfig:
     seg: SegConfig = field(default_factory=SegConfig)
     axis: AxisConfig = field(default_factory=AxisConfig)
     flow_model: str | None = None
+    # camera poses (video2sim/poses.py): estimated when the capture has none or when asked; then
+    # pose_rounds - 1 re-estimations with the found moving parts (dilated) masked out, each
+    # followed by the whole analysis again
+    estimate_poses: bool = False
+    pose_method: str = "auto"  # icp (RGB-D frame-to-model ICP), pnp (SIFT + PnP on depth), auto
+    pose_rounds: int = 2
+    pose_mask_dilate_px: int = 4
 
 
 @dataclass
@@ -47,17 +55,17 @@ class InitResult:
     timing: dict
     tracks: dict  # per part id: X0 [M, 3], Xt [M, N, 3] (NaN = invalid) correspondences
     preprocess: dict = field(default_factory=dict)  # e.g. the depth re-alignment summary
+    c2w_cv: np.ndarray | None = None  # [N, 4, 4] the camera-to-world poses (OpenCV axes) the analysis used
+    poses: dict = field(default_factory=dict)  # where they came from: analysis.json's "poses" block
 
 
 def _progress(it, desc, enable=True, **kw):
     return tqdm(it, desc=desc, disable=not enable, leave=False, **kw)
 
 
-def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult:
+def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = True) -> InitResult:
+    """Detection, dense labels and axes on the camera poses c2w [N, 4, 4] (OpenCV axes)."""
     t0 = time.perf_counter()
-    if cap.c2w_cv is None:
-        raise UserError(f"{cap.root} has no camera poses: add transform_matrix per frame or use a loader that "
-                        "estimates poses (see video2sim/poses.py)")
     n = cap.num_frames
     if n < 3:
         raise UserError(f"{cap.root} has {n} frames: a motion analysis needs at least 3")
@@ -66,7 +74,6 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
     for i, d in enumerate(depths):
         if (d > 0).mean() < 0.05:
             raise UserError(f"frame {i} has almost no valid depth ({(d > 0).mean():.1%}): check the depth files")
-    c2w = cap.c2w_cv
     align = {"applied": False}
     if cfg.align_depth:  # per-frame scale/shift drift (monocular-like depth) breaks every threshold
         from video2sim.depth_align import align_if_drifting
@@ -85,6 +92,8 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
 
     clouds = [frame_cloud(d, cap.K, c2w[i]) for i, d in enumerate(depths)]
     found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, cfg)
+    from video2sim.small_parts import find_small_parts  # small handles: their own path (DESIGN.md)
+    found += find_small_parts(images, depths, fw, bw, cap.K, c2w, clouds, found, cfg)
     t_init = time.perf_counter()
 
     # dense labels: frame 0 near the parts' tracks (false parts pruned), the axes refitted to
@@ -100,7 +109,69 @@ def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult
     track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
               "total_s": t_seg - t0}
-    return InitResult(motions, labels, timing, track_out, {"depth_alignment": align})
+    return InitResult(motions, labels, timing, track_out, {"depth_alignment": align}, np.asarray(c2w))
+
+
+def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult:
+    """The analysis on the capture's poses, or on estimated ones (the last of :func:`init_rounds`)."""
+    if cap.c2w_cv is not None and not cfg.estimate_poses:
+        res = _analyse(cap, cfg, cap.c2w_cv, progress)
+        res.poses = {"source": "capture"}
+        return res
+    res = None
+    for _, _, res in init_rounds(cap, cfg, progress):
+        pass
+    return res
+
+
+def moving_masks(labels: list[np.ndarray], dilate_px: int) -> list[np.ndarray]:
+    """Per frame bool [H, W]: the labelled moving parts (label > 0), dilated by ``dilate_px``."""
+    import cv2
+
+    if dilate_px <= 0:
+        return [lab > 0 for lab in labels]
+    ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
+    return [cv2.dilate((lab > 0).astype(np.uint8), ker) > 0 for lab in labels]
+
+
+def init_rounds(cap: Capture, cfg: InitConfig, progress: bool = True):
+    """Estimated poses and the analysis on them, round by round: yields (round, PoseResult,
+    InitResult). Round 1 estimates without masks; each later round masks out the previous round's
+    moving parts (dilated by cfg.pose_mask_dilate_px) and re-estimates. The world frame is the
+    capture's frame-0 pose when it has poses, else frame 0's camera turned z up
+    (video2sim.poses.DEFAULT_C2W0). Each InitResult's timing covers every round so far."""
+    from video2sim.poses import capture_pose_method, estimate_capture_poses
+
+    if cfg.pose_rounds < 1:
+        raise UserError(f"pose_rounds is {cfg.pose_rounds}: estimate the poses at least once (1 = no re-estimation)")
+    n = cap.num_frames
+    if n < 3:
+        raise UserError(f"{cap.root} has {n} frames: a motion analysis needs at least 3")
+    method = capture_pose_method(cap, cfg.pose_method)
+    given = cap.c2w_cv
+    c2w0 = None if given is None else given[0]
+    t0 = time.perf_counter()
+    poses_s, masks, history = 0.0, None, []
+    for r in range(1, cfg.pose_rounds + 1):
+        t = time.perf_counter()
+        est = estimate_capture_poses(cap, masks, method, c2w0,
+                                     lambda it: _progress(it, f"camera poses ({r}/{cfg.pose_rounds})", progress))
+        est_s = time.perf_counter() - t
+        poses_s += est_s
+        res = _analyse(cap, cfg, est.c2w_cv, progress)
+        history.append({"round": r, "masked": masks is not None, "poses_s": round(est_s, 3),
+                        "analysis_s": round(res.timing["total_s"], 3), "parts": len(res.parts),
+                        "fitness_min": round(float(est.fitness.min()), 4), "keyframes": len(est.keyframes)})
+        res.timing = {**res.timing, "poses_s": poses_s, "total_s": time.perf_counter() - t0}
+        res.poses = {"source": "estimated", "method": method, "rounds": r,
+                     "world": "the capture's frame-0 pose" if given is not None else
+                              "frame 0's camera turned z up (video2sim.poses.DEFAULT_C2W0)",
+                     "mask_dilate_px": cfg.pose_mask_dilate_px, "history": list(history),
+                     "transform_matrix": (est.c2w_cv @ GL_TO_CV).tolist()}
+        yield r, est, res
+        if not res.parts:  # nothing to mask out: another round would repeat this one
+            break
+        masks = moving_masks(res.labels, cfg.pose_mask_dilate_px)
 
 
 def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None, capture: Path | None = None) -> None:
@@ -116,6 +187,8 @@ def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None,
                "init": {"parts": parts}, "timing": timing}
         if res.preprocess:
             doc["preprocess"] = res.preprocess
+        if res.poses:  # where the camera poses came from (estimated ones: transform_matrix, OpenGL axes)
+            doc["poses"] = res.poses
         if capture is not None:  # read by `video2sim export` to find the frames again
             doc["capture"] = str(Path(capture).resolve())
         (tmp / "analysis.json").write_text(json.dumps(doc, indent=1))

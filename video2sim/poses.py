@@ -139,11 +139,13 @@ def estimate_poses_rgbd(
     voxel: float | None = None,
     max_depth: float = 10.0,
     colored: bool = True,
+    progress: Callable = lambda it: it,
 ) -> PoseResult:
     """Frame-to-model point-to-plane ICP (see the module docstring).
 
     images: N uint8 [H, W, 3] (used by the RGB-D odometry fallback; may be None);
-    depths: N float [H, W] metres; K: [3, 3] or [N, 3, 3]; masks: N bool [H, W] (True = ignore).
+    depths: N float [H, W] metres; K: [3, 3] or [N, 3, 3]; masks: N bool [H, W] (True = ignore);
+    progress wraps the loop over frames 1..N-1 (e.g. a tqdm bar).
     """
     import open3d as o3d
 
@@ -180,7 +182,7 @@ def estimate_poses_rgbd(
     coarse_model = model.voxel_down_sample(3.0 * voxel)
     keyframes = [0]
 
-    for i in range(1, n):
+    for i in progress(range(1, n)):
         prev = poses[i - 1]
         vel = np.linalg.inv(poses[i - 2]) @ prev if i >= 2 else np.eye(4)
         guess = prev @ vel
@@ -301,13 +303,15 @@ def estimate_poses_rgb(
     keyframe_every: int = 3,
     nfeatures: int = 3000,
     reproj_px: float = 2.0,
+    progress: Callable = lambda it: it,
 ) -> PoseResult:
     """SIFT + PnP against the keyframes' depth (see the module docstring).
 
     images: N uint8 [H, W, 3]; K: [3, 3] or [N, 3, 3]; depths: N float [H, W] metres (only the
     keyframes' are read; entries may be None when ``align`` supplies them); masks: N bool [H, W]
     (True = ignore); align(i, uv [M, 2], z [M]) -> depth [H, W]: re-aligns frame i's depth to the
-    camera-frame depths z of the PnP inliers at pixels uv (frame 0 is called with empty anchors).
+    camera-frame depths z of the PnP inliers at pixels uv (frame 0 is called with empty anchors);
+    progress wraps the loop over frames 1..N-1.
     """
     import cv2
 
@@ -346,7 +350,7 @@ def estimate_poses_rgb(
     if not kf_pts:
         raise UserError("frame 0 has fewer than 8 SIFT features with valid depth: the first frame needs texture and depth")
     last_kf = 0
-    for i in range(1, n):
+    for i in progress(range(1, n)):
         uv, desc = feats[i]
         if desc is None or len(uv) < 6:
             raise UserError(f"frame {i} has too few SIFT features ({len(uv)}): the video needs texture "
@@ -390,21 +394,29 @@ def estimate_poses_rgb(
 # ------------------------------------------------------------------------------------- captures
 
 
-def estimate_capture_poses(cap, masks: Sequence[np.ndarray | None] | None = None, method: str = "auto",
-                           c2w0: np.ndarray | None = None) -> PoseResult:
-    """Poses for a :class:`~video2sim.capture.Capture`: ``icp`` when every frame has depth
-    (``auto``), else ``pnp`` (needs depth on the keyframes)."""
-    n = cap.num_frames
-    has_depth = all(p is not None for p in cap.depth_paths)
+def capture_pose_method(cap, method: str = "auto") -> str:
+    """The estimator :func:`estimate_capture_poses` uses for ``method`` (auto -> icp when every frame
+    has depth, else pnp); a UserError for an unknown method."""
     if method == "auto":
-        method = "icp" if has_depth else "pnp"
+        return "icp" if all(p is not None for p in cap.depth_paths) else "pnp"
     if method not in ("icp", "pnp"):
         raise UserError(f"unknown pose method {method!r}: choose icp, pnp or auto")
+    return method
+
+
+def estimate_capture_poses(cap, masks: Sequence[np.ndarray | None] | None = None, method: str = "auto",
+                           c2w0: np.ndarray | None = None, progress: Callable = lambda it: it) -> PoseResult:
+    """Poses for a :class:`~video2sim.capture.Capture`: ``icp`` when every frame has depth
+    (``auto``), else ``pnp`` (needs depth on the keyframes). masks: N bool [H, W] (True = ignore)
+    or None; c2w0: frame 0's pose [4, 4] (the world frame), default DEFAULT_C2W0."""
+    n = cap.num_frames
+    has_depth = all(p is not None for p in cap.depth_paths)
+    method = capture_pose_method(cap, method)
     if not has_depth:
         raise UserError(f"{cap.root}: frames lack depth, needed to estimate poses: add depth or pass --depth-model")
     images = [cap.image(i) for i in range(n)]
     depths = [cap.depth(i) for i in range(n)]
     Ks = np.stack([cap.K_of(i) for i in range(n)])
     if method == "icp":
-        return estimate_poses_rgbd(images, depths, Ks, masks, c2w0)
-    return estimate_poses_rgb(images, Ks, depths, masks, c2w0)
+        return estimate_poses_rgbd(images, depths, Ks, masks, c2w0, progress=progress)
+    return estimate_poses_rgb(images, Ks, depths, masks, c2w0, progress=progress)

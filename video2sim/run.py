@@ -65,6 +65,7 @@ class RunOptions:
     device: str = "cpu"
     iterations: int | None = None
     flow_model: str | None = None
+    estimate_poses: bool = False  # analyze --estimate-poses
     formats: str = "urdf,mjcf,usd,sdf"
     collision: str = "coacd"
     iou_min: float | None = None
@@ -81,6 +82,8 @@ class RunOptions:
             argv += ["--iterations", str(self.iterations)]
         if self.flow_model:
             argv += ["--flow-model", self.flow_model]
+        if self.estimate_poses:
+            argv.append("--estimate-poses")
         if not self.progress:
             argv.append("--quiet")
         return argv
@@ -180,7 +183,8 @@ def run_pipeline(input_path: str | Path, out: str | Path, opts: RunOptions | Non
     keys = {}
     keys["analyze"] = _hash("analyze", code_version(), input_fingerprint(src, kind, opts.input_options),
                             opts.init_only, opts.preset,
-                            opts.device, opts.iterations, opts.flow_model)
+                            opts.device, opts.iterations, opts.flow_model,
+                            *(("estimate_poses",) if opts.estimate_poses else ()))
     keys["export"] = _hash("export", keys["analyze"], opts.formats, opts.collision)
     keys["check"] = _hash("check", keys["export"], opts.iou_min)
     from video2sim.report import REPORT_VERSION

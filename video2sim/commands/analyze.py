@@ -22,6 +22,10 @@ def register(sub) -> None:
     p.add_argument("--no-normal-loss", action="store_true", help="ablation: drop the normal loss")
     p.add_argument("--no-motion-loss", action="store_true", help="ablation: drop the motion loss")
     p.add_argument("--flow-model", help="optional RAFT-style ONNX flow model (default: OpenCV DIS)")
+    p.add_argument("--estimate-poses", action="store_true",
+                   help="estimate the camera poses (RGB-D ICP, moving parts masked out after segmentation) instead "
+                        "of using the capture's; anchored at the capture's frame-0 pose, so the axes stay in its "
+                        "world frame (captures without poses are always estimated, world = frame 0's camera, z up)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_input_options(p)
     p.set_defaults(func=run)
@@ -59,8 +63,9 @@ def run(args) -> int:
 
     t0 = time.perf_counter()
     cap = _open_input(args)
+    init_cfg = InitConfig(flow_model=args.flow_model, estimate_poses=args.estimate_poses)
     if args.init_only:
-        res = run_init(cap, InitConfig(flow_model=args.flow_model), progress=not args.quiet)
+        res = run_init(cap, init_cfg, progress=not args.quiet)
         if not res.parts:
             raise UserError("no moving part found: open the part further, or check depth and poses")
         write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0}, capture=cap.root)
@@ -82,7 +87,7 @@ def run(args) -> int:
             overrides["iterations"] = args.iterations
         name = args.preset or ("paper" if args.device == "cuda" else "fast")
         _, res = analyze_full(cap.root, Path(args.out), name, not args.quiet,
-                              InitConfig(flow_model=args.flow_model), **overrides)
+                              init_cfg, **overrides)
         parts = res.parts
         if not parts:
             print("every part was pruned as not moving (analysis.json lists none)")

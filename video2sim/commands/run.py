@@ -21,6 +21,8 @@ def register(sub) -> None:
     p.add_argument("--iterations", type=int, help="override the preset's iteration count")
     p.add_argument("--init-only", action="store_true", help="skip the 2DGS optimisation (faster, less accurate)")
     p.add_argument("--flow-model", help="optional RAFT-style ONNX flow model (default: OpenCV DIS)")
+    p.add_argument("--estimate-poses", action="store_true",
+                   help="analyze --estimate-poses: estimate the camera poses instead of using the capture's")
     p.add_argument("--formats", default="urdf,mjcf,usd,sdf", help="asset formats to write")
     p.add_argument("--collision", default="coacd", choices=("coacd", "vhacd", "hull"),
                    help="convex decomposition of the collision meshes (hull is fastest)")
@@ -37,7 +39,8 @@ def run(args) -> int:
 
     inputs = input_options(args)
     opts = RunOptions(init_only=args.init_only, preset=args.preset, device=args.device, iterations=args.iterations,
-                      flow_model=args.flow_model, formats=args.formats, collision=args.collision,
+                      flow_model=args.flow_model, estimate_poses=args.estimate_poses, formats=args.formats,
+                      collision=args.collision,
                       iou_min=args.iou_min, input_options=inputs, progress=not args.quiet)
     res = run_pipeline(args.input, args.out, opts, force=args.force)
     if res.check_passed:

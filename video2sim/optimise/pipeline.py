@@ -61,6 +61,17 @@ def relabel(labels: list[np.ndarray], kept: list[int]) -> list[np.ndarray]:
     return [lut[lab] for lab in labels]
 
 
+def with_poses(cap, init_res):
+    """The capture with the camera poses the initialisation used (estimated ones replace the
+    capture's, InitConfig.estimate_poses)."""
+    from dataclasses import replace
+
+    from video2sim.geometry import GL_TO_CV
+
+    c2w = getattr(init_res, "c2w_cv", None)
+    return cap if c2w is None else replace(cap, c2w_gl=np.asarray(c2w) @ GL_TO_CV)
+
+
 def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_name: str,
                timing: dict, capture: Path | None = None) -> None:
     """analysis.json (+ init block), segmentation/, gaussians.npz, losses.json, init/tracks.npz
@@ -73,7 +84,7 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
             from video2sim.capture import load_transforms
             from video2sim.optimise.labels import capture_labels
 
-            labels, _ = capture_labels(load_transforms(capture), res.scene, res.parts, labels)
+            labels, _ = capture_labels(with_poses(load_transforms(capture), init_res), res.scene, res.parts, labels)
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):
             write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
@@ -93,6 +104,8 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                "timing": {**init_res.timing, **res.timing, **timing}}
         if getattr(init_res, "preprocess", None):
             doc["preprocess"] = init_res.preprocess
+        if getattr(init_res, "poses", None):
+            doc["poses"] = init_res.poses
         if capture is not None:
             doc["capture"] = str(Path(capture).resolve())
         (tmp / "analysis.json").write_text(json.dumps(doc, indent=1))
@@ -119,6 +132,7 @@ def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: 
     init_res = run_init(cap, init_cfg or InitConfig(), progress=progress)
     if not init_res.parts:
         raise UserError("no moving part found: open the part further, or check depth and poses")
+    cap = with_poses(cap, init_res)
     res = run_optimise(cap, init_res, cfg, progress)
     write_full(out, init_res, res, cfg, preset_name, {"total_s": time.perf_counter() - t0}, capture)
     return init_res, res

@@ -420,3 +420,25 @@ def estimate_capture_poses(cap, masks: Sequence[np.ndarray | None] | None = None
     if method == "icp":
         return estimate_poses_rgbd(images, depths, Ks, masks, c2w0, progress=progress)
     return estimate_poses_rgb(images, Ks, depths, masks, c2w0, progress=progress)
+
+
+def with_analysis_poses(capture, analysis_dir):
+    """The :class:`~video2sim.capture.Capture` with the camera poses its analysis used: estimated
+    ones (analysis.json's ``poses`` block, ``transform_matrix`` [N, 4, 4] in OpenGL axes, as in
+    transforms.json) replace the capture's; otherwise the capture as it is."""
+    import json
+    from dataclasses import replace
+    from pathlib import Path
+
+    path = Path(analysis_dir) / "analysis.json"
+    try:
+        poses = json.loads(path.read_text()).get("poses") or {}
+    except (OSError, ValueError):
+        return capture  # the caller reports a missing or torn analysis.json
+    if poses.get("source") != "estimated" or "transform_matrix" not in poses:
+        return capture
+    c2w = np.asarray(poses["transform_matrix"], dtype=np.float64)
+    if c2w.shape != (capture.num_frames, 4, 4):
+        raise UserError(f"{path} has estimated poses of shape {list(c2w.shape)} for {capture.num_frames} frames: "
+                        "pass the capture that was analysed, or rerun video2sim analyze")
+    return replace(capture, c2w_gl=c2w)

@@ -40,3 +40,20 @@ def test_lid_closed_at_frame_0_is_found(synth_capture, tmp_path):
     assert m["AE"] <= 5.0 and m["PE"] <= 3.0
     doc = json.loads((tmp_path / "p" / "analysis.json").read_text())
     assert len(doc["parts"][0]["rotation"]) == 30
+
+
+def test_swivel_rise_seen_only_by_the_reversed_pass(synth_capture, tmp_path):
+    """Swivel chair (a cylindrical joint: the seat turns ~110 deg, then rises ~9 cm), 30 frames
+    256x192, sensor depth. The forward tracks die while the seat turns, so alone they type it R;
+    the reversed pass tracks the rise. Joined through the frames both passes tracked, the part
+    is RT. Measured: RT, AE 5.2 deg, PE 0.03 cm, IoU 0.67; before the join: R (TA 0)."""
+    cap = synth_capture("swivel", frames=30, width=256, height=192, depth="sensor", seed=0)
+    proc = subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(cap), "--out", str(tmp_path / "p"),
+                           "--init-only", "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    m = summarize([evaluate_scene(tmp_path / "p", cap)])["Mean"]
+    assert m["TA"] == 1.0 and m["FP"] == 0
+    assert m["AE"] <= 7.0 and m["PE"] <= 2.0
+    part = json.loads((tmp_path / "p" / "analysis.json").read_text())["parts"][0]
+    assert part["pitch"] is None  # turn and rise are independent: cylindrical, not helical
+    assert max(part["translation"]) >= 0.06  # true rise ~0.09 m

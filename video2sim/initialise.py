@@ -8,7 +8,7 @@ per-frame joint values, the motion type by the paper's rule, and the pitch of RT
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,6 +32,7 @@ class AxisConfig:
     occam_ratio: float = 1.5  # R or T instead of RT if its track residual (75th percentile) is within this factor
     pitch_rms_frac: float = 0.1  # helical if |alpha - pitch*phi| rms <= this x max|alpha| (and <= 1 cm)
     max_reverse_area_ratio: float = 0.5  # a part found in the reversed video: its frame-0 / last-frame image area
+    join_min_gain: float = 0.02  # depth-score gain (per point and frame) a part found by both passes needs to take the joined motion
 
 
 @dataclass
@@ -131,6 +132,16 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
         simple = [k for k in ("R", "T") if res[k] <= cfg.occam_ratio * res["RT"]]
         if simple:
             mt = min(simple, key=res.get)
+    return _complete_motion(mt, d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, rng)
+
+
+def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, radius: float, n: int,
+                     cfg: AxisConfig, clouds, K, c2w, rng) -> PartMotion:
+    """A part's motion of type mt from the axis (d, q) fitted to its tracked frames, with joint
+    values phi_d / alpha_d {t: value} there: interpolated inside gaps; with ``clouds``, searched
+    along the axis in the frames after the last tracked one and the axis refined against every
+    frame's depth from its frame-0 points X0 [G, 3]; oriented (opening positive); the pitch
+    of an RT part when its slide follows its turn."""
     frames = sorted(phi_d)
     phi = _fill_frames(np.array([0.0] + [phi_d.get(t, 0.0) for t in range(1, n)]), frames, n)
     alpha = _fill_frames(np.array([0.0] + [alpha_d.get(t, 0.0) for t in range(1, n)]), frames, n)
@@ -144,7 +155,7 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
         ok = np.isfinite(X0).all(1)
         src = X0[ok] if ok.sum() <= 2000 else X0[ok][rng.choice(ok.sum(), 2000, replace=False)]
         src_n = _normals_at(clouds[0], K, c2w[0], src)
-        last_tracked = max(T)
+        last_tracked = max(frames)
         # the part moves on smoothly: a step after the tracks die stays within a few times the
         # fastest tracked step (a jump is noise on a surface that barely shows in depth)
         v_phi = np.abs(np.diff(phi[: last_tracked + 1])).max(initial=0.0)
@@ -266,6 +277,7 @@ class Found:
     uv_ref: np.ndarray  # [G, 2] its tracks' pixels at ref
     X0: np.ndarray  # [G, 3] its tracks' points carried to frame 0 by the motion (seen there or not)
     Xt: np.ndarray  # [G, N, 3] its tracks' world points per frame, NaN where not tracked
+    T_ref: dict = field(default_factory=dict)  # frame -> [4, 4] transform from frame ref, where its tracks measured it
 
 
 def reverse_motion(pm: PartMotion) -> PartMotion:
@@ -314,49 +326,88 @@ def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = Tr
         tr = chain(f1, f2, dps, K, cw, {0: seed_grid(dps[0], cfg.track_stride)}, images=ims)
         z0 = depth_at(dps[0], tr.uv[:, 0])
         cand = moving_candidates(tr, z0, cfg.seg, free_space_evidence(tr, dps, K, cw, cfg.seg))
-        found: list[tuple[PartMotion, np.ndarray]] = []
+        found: list[tuple[PartMotion, np.ndarray, dict]] = []
         for g in group_rigid(tr, cand, z0, cfg.seg):
             if len(g.T) < 3:
                 continue
-            pm = init_part(tr, g.tracks, g.T, z0, cfg.axis, cl, K, cw)
-            if g.alt_T:  # a merged-in piece's motion explained the whole group: keep the one depth agrees with
-                pm = _best_by_depth([pm] + [init_part(tr, g.tracks, T, z0, cfg.axis, cl, K, cw) for T in g.alt_T],
-                                    tr.xyz[g.tracks, 0], cl, K, cw)
+            Ts = [g.T] + list(g.alt_T)
+            pms = [init_part(tr, g.tracks, T, z0, cfg.axis, cl, K, cw) for T in Ts]
+            # with alt_T, a merged-in piece's motion explained the whole group: keep the one depth agrees with
+            k = _best_by_depth(pms, tr.xyz[g.tracks, 0], cl, K, cw)
+            pm = pms[k]
             if pm.motion_type is not None:
-                found.append((reverse_motion(pm) if rev else pm, g.tracks))
+                T_fw = {n - 1 - t: M for t, M in Ts[k].items()} if rev else Ts[k]
+                found.append((reverse_motion(pm) if rev else pm, g.tracks, T_fw))
         # one part split by RANSAC: fold a group into a larger one with the same motion
-        kept: list[tuple[PartMotion, np.ndarray]] = []
-        for pm, idx in sorted(found, key=lambda f: -len(f[1])):
-            j = next((k for k, (pk, _) in enumerate(kept) if same_motion(pk, pm)), None)
+        kept: list[tuple[PartMotion, np.ndarray, dict]] = []
+        for pm, idx, T_fw in sorted(found, key=lambda f: -len(f[1])):
+            j = next((k for k, (pk, _, _) in enumerate(kept) if same_motion(pk, pm)), None)
             if j is None:
-                kept.append((pm, idx))
+                kept.append((pm, idx, T_fw))
             else:
-                kept[j] = (kept[j][0], np.concatenate([kept[j][1], idx]))
-        for pm, idx in kept:
+                kept[j] = (kept[j][0], np.concatenate([kept[j][1], idx]), kept[j][2])
+        for pm, idx, T_fw in kept:
             Xt = tr.xyz[idx][:, ::-1] if rev else tr.xyz[idx]  # [G, N, 3]
             X_ref = tr.xyz[idx, 0]
             X0 = apply(np.linalg.inv(pm.transforms()[n - 1]), X_ref) if rev else X_ref
-            f = Found(pm, n - 1 if rev else 0, tr.uv[idx, 0], X0, Xt)
-            if rev and _foreshortening(X0, X_ref, K, c2w, depths[0].shape) > cfg.axis.max_reverse_area_ratio:
-                continue  # frame 0 shows it as well as the last frame: the forward pass had its chance
+            f = Found(pm, n - 1 if rev else 0, tr.uv[idx, 0], X0, Xt, T_fw)
             dup = [k for k, g in enumerate(out) if rev and g.ref == 0 and (same_motion(g.motion, pm, 8.0, 0.05, 0.25)
                                                                           or _same_surface(g, f, n))]
-            if not dup:  # else found forward already: the forward copy is kept
-                out.append(f)
+            if dup:  # found forward already: the forward copy is kept, joined by what only the reversed pass saw
+                out[dup[0]] = _join_passes(out[dup[0]], f, n, cfg.axis, clouds, K, c2w)
+            elif not (rev and _foreshortening(X0, X_ref, K, c2w, depths[0].shape) > cfg.axis.max_reverse_area_ratio):
+                out.append(f)  # (a reversed-pass part that frame 0 shows as well: the forward pass had its chance)
     return out
 
 
-def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> PartMotion:
-    """Of candidate motions of one part (the first is the default), the one that agrees best
-    with every frame's depth (_depth_score) at the part's frame-0 points X0 [G, 3]."""
-    ok = [m for m in motions if m.motion_type is not None]
-    if len(ok) < 2:
-        return ok[0] if ok else motions[0]
+def _join_passes(g: Found, f: Found, n: int, cfg: AxisConfig, clouds, K, c2w) -> Found:
+    """One part found by both passes: g by the tracks from frame 0, f by those from the last
+    frame. When they moved in different ways (a swivel chair turns while the forward tracks
+    live and rises after they die: R forward, RT reversed), the two sets of tracked transforms
+    are chained through a frame both measured into one set from frame 0, and the part takes
+    the motion type that covers both (R + T or R + RT -> RT) if that set's fit still shows it
+    by the paper's rule. Otherwise g is kept as it is."""
+    a, b = g.motion.motion_type, f.motion.motion_type
+    union = "RT" if {a, b} in ({"R", "T"}, {"R", "RT"}, {"T", "RT"}) else None
+    common = sorted(set(g.T_ref) & set(f.T_ref) - {0})
+    if union is None or not common or set(f.T_ref) <= set(g.T_ref):
+        return g
+    s = common[len(common) // 2]
+    T0 = dict(g.T_ref)  # frame -> transform from frame 0
+    via = np.linalg.inv(f.T_ref[s]) @ g.T_ref[s]  # frame 0 -> the last frame, through frame s
+    for t, M in f.T_ref.items():
+        T0.setdefault(t, M @ via)
+    X0 = g.X0[np.isfinite(g.X0).all(1)]
+    c = np.median(X0, axis=0)
+    d, q, phi_d, alpha_d = fit_axis_to_transforms(T0, c, union)
+    mt = motion_type(max(abs(v) for v in phi_d.values()), max(abs(v) for v in alpha_d.values()), g.motion.radius,
+                     cfg.phi_min, cfg.alpha_min_frac)
+    if mt != union:
+        return g
+    pm = _complete_motion(mt, d, q, phi_d, alpha_d, X0, g.motion.radius, n, cfg, clouds, K, c2w,
+                          np.random.default_rng(0))
+    if _depth_score_at(g.X0, pm, clouds, K, c2w) <= _depth_score_at(g.X0, g.motion, clouds, K, c2w) + cfg.join_min_gain:
+        return g  # the chained transforms carry the reversed tracks' slips (a door's): depth has the last word
+    return Found(pm, g.ref, g.uv_ref, g.X0, g.Xt, T0)
+
+
+def _depth_score_at(X0: np.ndarray, motion: PartMotion, clouds, K, c2w, max_pts: int = 1000) -> float:
+    """_depth_score of a motion at a part's frame-0 points X0 [G, 3] (NaN rows skipped; at most
+    max_pts, a fixed random subset)."""
     src = X0[np.isfinite(X0).all(1)]
     if len(src) > max_pts:
         src = src[np.random.default_rng(0).choice(len(src), max_pts, replace=False)]
     src_n = _normals_at(clouds[0], K, c2w[0], src)
-    scores = [_depth_score(src, src_n, m.transforms(), clouds, K, c2w) for m in ok]
+    return _depth_score(src, src_n, motion.transforms(), clouds, K, c2w)
+
+
+def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> int:
+    """Of candidate motions of one part (the first is the default), the index of the one that
+    agrees best with every frame's depth (_depth_score) at the part's frame-0 points X0 [G, 3]."""
+    ok = [i for i, m in enumerate(motions) if m.motion_type is not None]
+    if len(ok) < 2:
+        return ok[0] if ok else 0
+    scores = [_depth_score_at(X0, motions[i], clouds, K, c2w, max_pts) for i in ok]
     return ok[int(np.argmax(scores))]
 
 
@@ -373,16 +424,23 @@ def _foreshortening(X0: np.ndarray, X_ref: np.ndarray, K, c2w, shape) -> float:
     return float(a0) / max(float(a1), 1.0)
 
 
-def _same_surface(a: Found, b: Found, n: int, max_deg: float = 15.0, min_overlap: float = 0.5) -> bool:
+def _same_surface(a: Found, b: Found, n: int, max_deg: float = 15.0, min_overlap: float = 0.5,
+                  max_line_dist: float = 0.03) -> bool:
     """Could two found parts be one: overlapping extents at frame 0 (b's points carried there by
     b's motion), near-parallel axes, and moving in the same frames. Loose on purpose: the two
     seed frames see different sides of a turning part, and the copy that lost its tracks may
-    have drifted in type or joint values (parts of one cabinet open one after another)."""
-    from video2sim.metrics import axis_angle_deg
+    have drifted in type or joint values (parts of one cabinet open one after another). Two
+    turning copies whose axis lines nearly coincide may lie further apart, up to the sum of
+    their radii (the front and the back of a swivel chair's seat)."""
+    from video2sim.metrics import axis_angle_deg, line_distance
 
     ca, cb = np.nanmedian(a.X0, axis=0), np.nanmedian(b.X0, axis=0)
-    if np.linalg.norm(ca - cb) > max(a.motion.radius, b.motion.radius):
-        return False
+    dist = np.linalg.norm(ca - cb)
+    if dist > max(a.motion.radius, b.motion.radius):
+        turning = {a.motion.motion_type, b.motion.motion_type} <= {"R", "RT"}
+        if not (turning and dist <= a.motion.radius + b.motion.radius
+                and line_distance(a.motion.point, a.motion.direction, b.motion.point, b.motion.direction) <= max_line_dist):
+            return False
     if axis_angle_deg(a.motion.direction, b.motion.direction) > max_deg:
         return False
 

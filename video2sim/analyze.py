@@ -92,8 +92,6 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
 
     clouds = [frame_cloud(d, cap.K, c2w[i]) for i, d in enumerate(depths)]
     found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, cfg)
-    from video2sim.small_parts import find_small_parts  # small handles: their own path (DESIGN.md)
-    found += find_small_parts(images, depths, fw, bw, cap.K, c2w, clouds, found, cfg)
     t_init = time.perf_counter()
 
     # dense labels: frame 0 near the parts' tracks (false parts pruned), the axes refitted to

@@ -47,6 +47,7 @@ class SegConfig:
     min_part_pixels: int = 40  # at frame 0, full resolution
     min_track_support: float = 0.3  # fraction of a group's own tracks its frame-0 label must keep
     texture_tol: float = 12.0  # grey levels: texture difference at which a depth agreement counts (1 + e^-1) / 2
+    snap_edges: bool = True  # label borders re-cut along the image's edges at the end (boundaries.py)
 
 
 @dataclass
@@ -440,14 +441,20 @@ def label_frames(lab0: np.ndarray, X0s: list, motions: list, depths, K, c2w, cfg
                  progress=lambda x: x, images=None) -> list:
     """Label maps [H, W] of every frame: frame 0's labelled points and each part's track points
     X0s[k-1] [G, 3] (at frame 0), carried by its motion (motions[k-1] [N, 4, 4]), give the region
-    tested in frame t; then pixels without depth are filled (fill_invalid)."""
+    tested in frame t; then pixels without depth are filled (fill_invalid) and, with images,
+    every border is snapped to the image's edges (boundaries.snap_labels)."""
     from video2sim.geometry import backproject
 
     P0 = backproject(depths[0], K, c2w[0])
     X0s = [np.concatenate([X0, P0[lab0 == k]]) for k, X0 in enumerate(X0s, start=1)]
     textures = None if images is None else [texture_image(im) for im in images]
     labels = [lab0] + [frame_labels(t, X0s, motions, depths, K, c2w, cfg, textures) for t in progress(range(1, len(depths)))]
-    return fill_invalid(labels, motions, depths, K, c2w, images)
+    labels = fill_invalid(labels, motions, depths, K, c2w, images)
+    if images is None or not cfg.snap_edges:
+        return labels
+    from video2sim.boundaries import snap_labels
+
+    return snap_labels(labels, images)
 
 
 def fill_invalid(labels: list, motions: list, depths, K, c2w, images=None, n_src: int = 3) -> list:

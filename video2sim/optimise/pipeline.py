@@ -84,7 +84,11 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
             from video2sim.capture import load_transforms
             from video2sim.optimise.labels import capture_labels
 
-            labels, _ = capture_labels(with_poses(load_transforms(capture), init_res), res.scene, res.parts, labels)
+            from video2sim.boundaries import snap_labels
+
+            cap = with_poses(load_transforms(capture), init_res)
+            labels, _ = capture_labels(cap, res.scene, res.parts, labels)
+            labels = snap_labels(labels, [cap.image(i) for i in range(cap.num_frames)])
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):
             write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
@@ -97,7 +101,8 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                             "segmentation": "rendered from the optimised Gaussians at the capture resolution "
                                             "(optimise/labels.py: front-most part surfels agreeing with the "
                                             "observed depth; the init label maps, retained parts renumbered, "
-                                            "where the render does not cover a pixel)" if capture is not None
+                                            "where the render does not cover a pixel; borders snapped to the "
+                                            "image's edges, boundaries.py)" if capture is not None
                                             else "the initialisation's label maps; pruned parts are static, the "
                                             "retained parts renumbered",
                             "checkpoint": "gaussians.npz", "config": asdict(cfg)},

@@ -30,6 +30,7 @@ from video2sim.segment import (
     prune_parts,
     texture_image,
 )
+from video2sim.small_parts import SmallPartConfig, find_small_parts
 
 
 @dataclass
@@ -38,6 +39,7 @@ class InitConfig:
     align_depth: bool = True  # re-align each frame's depth to the others (video2sim/depth_align.py)
     seg: SegConfig = field(default_factory=SegConfig)
     axis: AxisConfig = field(default_factory=AxisConfig)
+    small: SmallPartConfig = field(default_factory=SmallPartConfig)  # the small-part path (video2sim/small_parts.py)
     flow_model: str | None = None
     # camera poses (video2sim/poses.py): estimated when the capture has none or when asked; then
     # pose_rounds - 1 re-estimations with the found moving parts (dilated) masked out, each
@@ -92,6 +94,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
 
     clouds = [frame_cloud(d, cap.K, c2w[i]) for i, d in enumerate(depths)]
     found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, cfg)
+    found += find_small_parts(images, depths, fw, bw, cap.K, c2w, clouds, found, cfg)  # small handles (DESIGN.md)
     t_init = time.perf_counter()
 
     # dense labels: frame 0 near the parts' tracks (false parts pruned), the axes refitted to

@@ -103,6 +103,13 @@ def test_classify_rule_and_pitch():
     assert decide(0 * phi, 0.1 * phi, 0.3, ev | {"motion": -0.3}, *rule) is None  # static drift
     assert decide(0 * phi, 0.1 * phi, 0.3, ev | {"motion": 0.1}, *rule) is None
     assert decide(phi, 0.1 * phi, 0.3, {"R": 0.05, "T": 0.15, "motion": 0.5}, *rule) == "T"
+    # a component the init also typed needs only 10 %; the whole motion still needs 20 %
+    sw = {"R": 0.63, "T": 0.16, "motion": 0.63}  # the swivel chair's measured fractions
+    assert decide(phi, 0.1 * phi, 0.3, sw, *rule) == "R"
+    assert decide(phi, 0.1 * phi, 0.3, sw, *rule, "RT", 0.1) == "RT"
+    assert decide(phi, 0.1 * phi, 0.3, sw, *rule, "R", 0.1) == "R"  # the init saw no slide
+    assert decide(phi, 0.1 * phi, 0.3, sw | {"T": 0.05}, *rule, "RT", 0.1) == "R"
+    assert decide(0 * phi, 0.1 * phi, 0.3, ev | {"motion": 0.15}, *rule, "T", 0.1) is None
     p, rms = fit_pitch(phi, 0.06 * phi, 0.1, 0.01)
     assert p == pytest.approx(0.06, abs=1e-9) and rms < 1e-9
     alpha = np.r_[np.zeros(5), np.linspace(0, 0.2, 5)]  # turns first, then slides: cylindrical

@@ -35,19 +35,27 @@ def judge(phi: np.ndarray, alpha: np.ndarray, radius: float, phi_min: float, alp
 
 
 def decide(phi: np.ndarray, alpha: np.ndarray, radius: float, explained: dict, phi_min: float,
-           alpha_min_frac: float, explain_min: float) -> str | None:
+           alpha_min_frac: float, explain_min: float, init_type: str | None = None,
+           explain_min_init: float | None = None) -> str | None:
     """The motion-type decision at iter_judge: a screw component (rotation, translation) is
     part of the type when it is large (the paper's rule, judge()) and when it explains the
     part's loss: switching it off raises the part's loss by at least explain_min of the loss
     so left (explained["R"], explained["T"], from train.explained). A part whose whole
     motion explains less than explain_min of its static loss (explained["motion"]) is not
     a motion part (None: pruned). Where the whole motion explains enough but neither large
-    component does alone, the larger-explaining large one is kept."""
+    component does alone, the larger-explaining large one is kept. A component that the
+    initialisation's own model selection also found (init_type, from the tracks) needs only
+    explain_min_init: two independent tests agree (a swivel chair's rise, 9 cm in the second
+    half of the video, explains 0.16 of its loss)."""
     big = judge(phi, alpha, radius, phi_min, alpha_min_frac)
     if big is None or explained["motion"] < explain_min:
         return None
-    rot = "R" in big and explained["R"] >= explain_min
-    slide = "T" in big and explained["T"] >= explain_min
+
+    def bar(c):
+        return explain_min_init if explain_min_init is not None and init_type and c in init_type else explain_min
+
+    rot = "R" in big and explained["R"] >= bar("R")
+    slide = "T" in big and explained["T"] >= bar("T")
     if not (rot or slide):
         cands = [c for c in "RT" if c in big]
         best = max(cands, key=lambda c: explained[c])

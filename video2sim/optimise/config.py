@@ -55,6 +55,9 @@ class OptimConfig:
     # sample cabinet, a 40-frame lift chair and drawer, the cupboard / door / swivel bench scenes and the
     # test scenes: true components 0.33-0.82; spurious ones (a door's slide along its hinge, a drawer's
     # tilt, a static patch's drift) -0.31-0.10; 0.2 lies in the gap
+    explain_min_init: float = 0.1  # the bar for a component the init's track-based model selection also
+    # found (classify.decide; not with --no-axis-init). The spurious components measured above were not
+    # init-typed; the swivel chair's true rise explains 0.16 (fast, sensor) and was dropped at 0.2
     judge_frames: int = 12  # frames the decision evaluates (evenly spread over the video)
     pitch_rms_frac: float = 0.1  # helical if rms(alpha - pitch phi) <= this x max|alpha| and <= pitch_rms_max
     pitch_rms_max: float = 0.01  # metres

@@ -66,6 +66,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     lo, hi = np.percentile(P0.cpu().numpy(), [2, 98], axis=0)
     extent = float(np.linalg.norm(hi - lo) / 2)
     init_joints = cfg.joint_init == "init" and cfg.use_axis_init  # joint values start from the init's
+    init_types = {k: pm.motion_type for k, pm in enumerate(parts, start=1)}
     motions: dict[int, ScrewMotion] = {}
     radius, centre = {}, {}
     for k, pm in enumerate(parts, start=1):
@@ -114,7 +115,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     t_loop = time.perf_counter()
     for it in bar:
         if it == cfg.iter_judge:
-            judged = _judge(scene, motions, radius, cfg, data, stats)
+            judged = _judge(scene, motions, radius, cfg, data, stats, init_types)
         hi_frame = n - 1 if warmup <= 0 else max(1, min(n - 1, int(round((n - 1) * (it + 1) / (warmup * cfg.iterations)))))
         if hi_frame > held:  # frames entering the window start where its last frame is (+ their initial steps)
             for m in motions.values():
@@ -160,7 +161,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
                             parts=len(motions))
     t_end = time.perf_counter()
     if cfg.iterations <= cfg.iter_judge:
-        judged = _judge(scene, motions, radius, cfg, data, stats)
+        judged = _judge(scene, motions, radius, cfg, data, stats, init_types)
     result_parts, kept = [], []
     new_part = torch.zeros_like(scene.part)
     for k, m in motions.items():
@@ -274,15 +275,18 @@ def explained(scene: GaussianScene, motions: dict, radius: dict, data: dict, cfg
     return res
 
 
-def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig, data: dict, stats: dict) -> dict:
-    """Classify every part; prune non-moving ones into GS^0; T drops rotation, R translation."""
+def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig, data: dict, stats: dict,
+           init_types: dict) -> dict:
+    """Classify every part (init_types {k: the init's motion type}); prune non-moving ones into
+    GS^0; T drops rotation, R translation."""
     out = {}
     ev = explained(scene, motions, radius, data, cfg)
     stats["judge"] = {}
     for k in list(motions):
         m = motions[k]
         phi, alpha = (v.detach().cpu().numpy() for v in m.joints())
-        mt = decide(phi, alpha, radius[k], ev[k], cfg.phi_min, cfg.alpha_min_frac, cfg.explain_min)
+        mt = decide(phi, alpha, radius[k], ev[k], cfg.phi_min, cfg.alpha_min_frac, cfg.explain_min,
+                    init_types.get(k) if cfg.use_axis_init else None, cfg.explain_min_init)
         stats["judge"][str(k)] = {"type": mt, "max_phi": float(np.abs(phi).max()), "max_alpha": float(np.abs(alpha).max()),
                                   "radius": float(radius[k]), **{x: ev[k][x] for x in ("R", "T", "motion", "pixels")}}
         out[k] = mt

@@ -260,8 +260,8 @@ def _irls(residual, jacobian, p: np.ndarray, f_scale: float, n_robust: int, iter
         J = jacobian(p)
         w = np.ones(len(r))
         w[:n_robust] = 1.0 / np.sqrt(1 + (r[:n_robust] / f_scale) ** 2)
-        A = J.T @ (w[:, None] * J)
-        g = J.T @ (w * r)
+        A = np.asarray((J.T @ J.multiply(w[:, None]).tocsr()).todense())  # J is sparse: the joint of a
+        g = J.T @ (w * r)  # frame touches its frame's and its seed frame's rows only
         while True:
             step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
             r_new = residual(p + step)
@@ -361,28 +361,33 @@ def fit_joint(sets: list, kind: str, c2w: np.ndarray, f_scale: float = 2.0, min_
         nd = sum(3 * int(ok.sum()) for ok in oks)
 
         def jacobian(p, eps=1e-6):
-            """[nd + n, npar + n]: the axis columns by finite differences, the joint columns in
-            closed form (d pred / d x_t = d x (pred - q) for R, d for T; minus that for x_ref)."""
-            J = np.zeros((nd + n, npar + n))
+            """Sparse [nd + n, npar + n]: the axis columns by finite differences, the joint columns
+            in closed form (d pred / d x_t = d x (pred - q) for R, d for T; minus that for x_ref)."""
+            from scipy.sparse import csr_matrix
+
             base = residual(p)
+            Ja = np.zeros((nd + n, npar))
             for k in range(npar):
                 dp = np.zeros_like(p)
                 dp[k] = eps
-                J[:, k] = (residual(p + dp) - base) / eps
+                Ja[:, k] = (residual(p + dp) - base) / eps
+            rr, cc, vv = [np.repeat(np.arange(nd + n), npar)], [np.tile(np.arange(npar), nd + n)], [Ja.ravel()]
             d, q, pred = model(p)
             row = 0
             for P, ts, ok in zip(pred, sets, oks):
                 g, f = np.nonzero(ok)
                 dv = np.cross(d, P[g, f] - q) if kind == "R" else np.broadcast_to(d, (len(g), 3))  # [V, 3] world
-                dc = np.einsum("vi,vij->vj", dv, Rc[f]) / ts.sigma  # [V, 3] camera axes, noise units
-                rows = row + 3 * np.arange(len(g))[:, None] + np.arange(3)  # [V, 3], each row once
-                J[rows, npar + f[:, None]] = dc
-                J[rows, npar + ts.ref] -= dc  # 0 at the seed frame itself
+                dc = (np.einsum("vi,vij->vj", dv, Rc[f]) / ts.sigma).ravel()  # [3V] camera axes, noise units
+                rows = row + np.arange(3 * len(g))
+                rr += [rows, rows]
+                cc += [npar + np.repeat(f, 3), np.full(len(rows), npar + ts.ref)]
+                vv += [dc, -dc]  # summed: 0 at the seed frame itself
                 row += 3 * len(g)
             t = np.arange(n - 1)
-            J[nd + t, npar + t], J[nd + t, npar + t + 1] = -1.0 / step, 1.0 / step
-            J[nd + n - 1, npar] = 1.0
-            return J
+            rr += [nd + t, nd + t, [nd + n - 1]]
+            cc += [npar + t, npar + t + 1, [npar]]
+            vv += [np.full(n - 1, -1.0 / step), np.full(n - 1, 1.0 / step), [1.0]]
+            return csr_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(nd + n, npar + n))
 
         sol_x, sol_fun = _irls(residual, jacobian, np.r_[np.zeros(npar), x0], f_scale, nd)
         r = np.linalg.norm(sol_fun[:nd].reshape(-1, 3), axis=1)  # [valid]

@@ -64,7 +64,7 @@ class SmallPartConfig:
     max_step_sigma: float = 4.0  # ... plus this many times the depth noise of the region's tracks
     occam_ratio: float = 1.0  # R is kept when its residual times this is below T's (both fitted to all frames)
     min_gain: float = 3.0  # the motion's track residual must be this many times below the static one's
-    max_axis_radii: float = 8.0  # a turning part's axis passes within this many radii (at least 2 cm) of its tracks
+    max_axis_radii: float = 15.0  # a turning part's axis passes within this many radii (at least 2 cm) of its tracks
 
 
 def see_through_counts(ref: int, depths: list, K: np.ndarray, c2w: np.ndarray, frames, tol_abs: float,
@@ -615,7 +615,7 @@ def find_small_parts(images, depths, fw, bw, K, c2w, clouds, found: list, cfg, r
     sets = _track_sets(images, depths, K, c2w, found, cfg, sc, make_flow(cfg.flow_model), reverse)
     for group, fit_r in _group_sets(sets, c2w, sc.join_dist, sc.join_factor):
         pm, _grown = small_motion(group, clouds, K, c2w, cfg.axis, sc.occam_ratio, sc.max_axis_radii, sc.min_gain,
-                                 fit_r=fit_r)
+                                  fit_r=fit_r)
         if pm is None:
             continue
         M = pm.transforms()  # [N, 4, 4]

@@ -11,12 +11,21 @@ own path, lower thresholds inside candidate regions, finer resolution).
    noise) removed; small connected regions survive.
 2. Inside each region (dilated): a crop that follows the region's 3D centre through the video,
    upsampled (finer resolution), optical flow between the crops, dense tracks (every pixel of
-   the region) chained there and mapped back to full-resolution pixels and world points.
-3. The main path's machinery on those tracks with lowered thresholds (SmallPartConfig):
-   moving_candidates / group_rigid (segment.py), init_part (theta_min rule, per-frame
-   registration along the axis where the tracks die), as in detect_parts' forward and reversed
-   passes. The parts found join initialise.Found; analyze.run_init's prune_parts then labels
-   them densely and drops false ones like any other part.
+   the region) chained there and mapped back to full-resolution pixels and world points; a
+   track that jumps (slipped onto the background) ends there.
+3. Candidate tracks by segment.moving_candidates with lowered thresholds (SmallPartConfig);
+   the free-space evidence it requires keeps static tracks out.
+4. One motion per part, fitted to every tracked frame at once (fit_joint: R about one line or
+   T along one direction, robust, in each camera's axes weighted by the measured track noise):
+   the few tracks of a small part make per-frame Kabsch fits (segment.group_rigid,
+   initialise.init_part) turn by tens of degrees on depth noise. Tracks seeded at frame 0 and
+   at the last frame are joined when one motion explains both, so together they cover the
+   whole motion; the region's slower tracks that follow it are gathered (the hub next to the
+   axis); theta_min decides R or T as in the paper; frames no track sees are registered along
+   the axis to their depth (icp.joint_search). A fit that explains the tracks little better
+   than "nothing moves" is dropped (depth noise, silhouettes).
+The parts found join initialise.Found; analyze.run_init's prune_parts then labels them densely
+(and drops false ones) and refits each axis to the labelled depth like any other part.
 """
 
 from __future__ import annotations
@@ -454,7 +463,7 @@ def _orient(pm):
     return pm
 
 
-def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_radii: float = 3.0, min_gain: float = 3.0,
+def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_radii: float = 15.0, min_gain: float = 3.0,
                  grow_rounds: int = 2, refine: bool = False, fit_r=None):
     """initialise.PartMotion of one small part from its track sets (TrackSet), or None. R and T
     are each fitted to every tracked frame at once (fit_joint), after ``grow_rounds`` rounds of
@@ -603,7 +612,8 @@ def find_small_parts(images, depths, fw, bw, K, c2w, clouds, found: list, cfg, r
     (``reverse``) once in the time-reversed video from the last frame (a lever seen end-on at
     frame 0 shows its length when lifted); the track sets of one part from both ends are joined
     and one motion is fitted to all of them (small_motion). Returns new initialise.Found parts
-    (ref: the seed frame with more tracks). ``cfg`` is analyze.InitConfig (its ``small``:
+    (ref: the seed frame with more tracks, uv_ref its tracks' pixels there; X0 / Xt: the tracks
+    of both seed frames, so G differs from uv_ref's). ``cfg`` is analyze.InitConfig (its ``small``:
     SmallPartConfig); fw / bw (the full-resolution flows) are not used: the crops get their own."""
     from video2sim.flow import make_flow
     from video2sim.initialise import Found

@@ -25,7 +25,8 @@ def _scene(seed=0):
 
 def test_rim_missed_by_two_pixels_is_recovered():
     """The panel's label is the truth eroded by 2 px on three sides and grown by 2 px on the
-    fourth (IoU 0.89); after snapping, IoU >= 0.98 for both parts."""
+    fourth (IoU 0.89); after snapping, IoU >= 0.98. The 10x12 px knob, 1 px short all round, is
+    thin for a 3 px band (its core is 24 of 120 px): a re-cut changing > 10 % of it is refused."""
     img, truth = _scene()
     lab = np.zeros_like(truth)
     lab[22:93, 32:112] = 1  # top/bottom/left 2 px short, right 2 px over
@@ -34,7 +35,7 @@ def test_rim_missed_by_two_pixels_is_recovered():
     assert before < 0.92
     out = snap_labels([lab], [img])[0]
     assert mask_iou(out == 1, truth == 1) >= 0.98
-    assert mask_iou(out == 2, truth == 2) >= 0.95
+    assert np.array_equal(out == 2, lab == 2)
 
 
 def test_only_the_band_changes():
@@ -71,3 +72,20 @@ def test_a_recut_that_eats_the_part_is_refused():
     lab[20:100, 70:77] = 1
     out = snap_part(lab, 1, img, SnapConfig(band_px=3))
     assert (out == 1).sum() >= 0.9 * (lab == 1).sum()
+
+
+def test_a_wide_part_may_lose_its_spill():
+    """A 40x40 px panel whose label also covers a 5 px strip of background beside it (11 % of
+    the label): the strip is cut away; the refusal is for thin parts only."""
+    rng = np.random.default_rng(4)
+    img = np.empty((120, 160, 3))
+    img[:] = (90, 110, 95)
+    truth = np.zeros((120, 160), np.int32)
+    truth[40:80, 60:100] = 1
+    img[truth == 1] = (200, 120, 50)
+    img = np.clip(img + rng.normal(0, 12, img.shape), 0, 255).astype(np.uint8)
+    lab = truth.copy()
+    lab[40:80, 100:105] = 1
+    assert ((lab == 1) & (truth != 1)).sum() > 0.1 * (lab == 1).sum()
+    out = snap_part(lab, 1, img, SnapConfig(band_px=3))
+    assert mask_iou(out == 1, truth == 1) >= 0.95 > 0.9 > mask_iou(lab == 1, truth == 1)  # 0.89 -> 0.96

@@ -8,9 +8,11 @@ border). Each part is re-cut by OpenCV's GrabCut, which fits colour models to th
 its surroundings and cuts along image edges; it may only move pixels within ``band_px`` of
 the label's border: inside that band the old label is only a prior ("probably part" /
 "probably not"), the rest is fixed, and other parts' pixels are fixed background. A re-cut
-that would take away more than ``max_loss`` of a part is refused: seen edge-on, a door is a
-few pixels wide, its certain core too small for a colour model, and GrabCut cut 0.56 -> 0.15
-of the shipped sample's door in its worst frame."""
+that would change more than ``max_change`` of a thin part (its core, eroded by the band,
+under ``thin_core`` of it) is refused: seen edge-on, a door is a few pixels wide, its certain
+core too small for a colour model; GrabCut cut the shipped sample's door from IoU 0.56 to 0.15
+in its worst frame, and grew it by 3 px a side in others. A wide part may change more (a
+drawer's label spilling onto the cabinet: drawer_sensor_s0 drawer_2 0.73 -> 0.93)."""
 
 from __future__ import annotations
 
@@ -26,7 +28,8 @@ class SnapConfig:
     iterations: int = 3  # GrabCut iterations
     margin_px: int = 10  # context around the band given to GrabCut's colour models
     min_pixels: int = 20  # parts smaller than this are left as they are
-    max_loss: float = 0.1  # a re-cut that takes away more than this fraction of a part's pixels is refused
+    max_change: float = 0.1  # a re-cut of a thin part that changes more than this fraction of it is refused
+    thin_core: float = 0.5  # thin: the part's core (eroded by the band) holds less than this fraction of it
 
 
 def snap_part(labels: np.ndarray, k: int, image: np.ndarray, cfg: SnapConfig) -> np.ndarray:
@@ -60,7 +63,7 @@ def snap_part(labels: np.ndarray, k: int, image: np.ndarray, cfg: SnapConfig) ->
     win = out[y0:y1, x0:x1]
     win[band & part & (win == 0)] = k
     win[band & ~part & (win == k)] = 0
-    if (out == k).sum() < (1.0 - cfg.max_loss) * m.sum():
+    if ((out == k) != (m > 0)).sum() > cfg.max_change * m.sum() and inner.sum() < cfg.thin_core * m.sum():
         return labels  # a thin, edge-on part (the sample's open door): its certain core is too small to model
     return out
 

@@ -46,6 +46,8 @@ class InitConfig:
     # followed by the whole analysis again
     estimate_poses: bool = False
     pose_method: str = "auto"  # icp (RGB-D frame-to-model ICP), pnp (SIFT + PnP on depth), auto
+    # 2: on the 9 sensor bench scenes the masked round took the worst frame 2.76 -> 0.89 cm (mean
+    # 0.47 -> 0.18 cm) and TA 0.947 -> 1.0, AE 1.79 -> 1.58 deg; swivel chair got worse (AE 1.2 -> 6.2)
     pose_rounds: int = 2
     pose_mask_dilate_px: int = 4
 

@@ -26,7 +26,7 @@ def _scene(seed=0):
 def test_rim_missed_by_two_pixels_is_recovered():
     """The panel's label is the truth eroded by 2 px on three sides and grown by 2 px on the
     fourth (IoU 0.89); after snapping, IoU >= 0.98. The 10x12 px knob, 1 px short all round, is
-    thin for a 3 px band (its core is 24 of 120 px): a re-cut changing > 10 % of it is refused."""
+    thin for a 3 px band (its core is 24 of 120 px): it is re-cut in a 1 px band, to IoU >= 0.95."""
     img, truth = _scene()
     lab = np.zeros_like(truth)
     lab[22:93, 32:112] = 1  # top/bottom/left 2 px short, right 2 px over
@@ -35,7 +35,7 @@ def test_rim_missed_by_two_pixels_is_recovered():
     assert before < 0.92
     out = snap_labels([lab], [img])[0]
     assert mask_iou(out == 1, truth == 1) >= 0.98
-    assert np.array_equal(out == 2, lab == 2)
+    assert mask_iou(out == 2, truth == 2) >= 0.95 > mask_iou(lab == 2, truth == 2)
 
 
 def test_only_the_band_changes():
@@ -63,20 +63,23 @@ def test_tiny_or_absent_parts_are_left_alone():
     assert np.array_equal(snap_part(lab, 3, img, SnapConfig()), lab)
 
 
-def test_a_recut_that_eats_the_part_is_refused():
-    """A thin sliver (a door seen edge-on, 7 px wide) in the colour of its background: GrabCut
-    would cut most of it away; the snap keeps the label unchanged instead."""
+def test_a_thin_part_moves_by_one_pixel_at_most():
+    """A thin sliver (a door seen edge-on, 7 px wide) in the colour of its background: in a 3 px
+    band GrabCut would re-cut most of it; a thin part is re-cut in a 1 px band, so every pixel
+    more than 1 px inside it stays, and it grows by at most 1 px a side."""
     rng = np.random.default_rng(3)
     img = np.clip(rng.normal(120, 25, (120, 160, 3)), 0, 255).astype(np.uint8)
     lab = np.zeros((120, 160), np.int32)
     lab[20:100, 70:77] = 1
     out = snap_part(lab, 1, img, SnapConfig(band_px=3))
-    assert (out == 1).sum() >= 0.9 * (lab == 1).sum()
+    assert (out[21:99, 71:76] == 1).all()
+    ys, xs = np.nonzero(out == 1)
+    assert ys.min() >= 19 and ys.max() <= 100 and xs.min() >= 69 and xs.max() <= 77
 
 
 def test_a_wide_part_may_lose_its_spill():
     """A 40x40 px panel whose label also covers a 5 px strip of background beside it (11 % of
-    the label): the strip is cut away; the refusal is for thin parts only."""
+    the label): the strip is cut away; only thin parts keep to a 1 px band."""
     rng = np.random.default_rng(4)
     img = np.empty((120, 160, 3))
     img[:] = (90, 110, 95)

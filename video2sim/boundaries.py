@@ -7,12 +7,14 @@ were most of the lost IoU (door_sensor_s0: 293 of 345 missed pixels within 2.5 p
 border). Each part is re-cut by OpenCV's GrabCut, which fits colour models to the part and
 its surroundings and cuts along image edges; it may only move pixels within ``band_px`` of
 the label's border: inside that band the old label is only a prior ("probably part" /
-"probably not"), the rest is fixed, and other parts' pixels are fixed background. A re-cut
-that would change more than ``max_change`` of a thin part (its core, eroded by the band,
-under ``thin_core`` of it) is refused: seen edge-on, a door is a few pixels wide, its certain
-core too small for a colour model; GrabCut cut the shipped sample's door from IoU 0.56 to 0.15
-in its worst frame, and grew it by 3 px a side in others. A wide part may change more (a
-drawer's label spilling onto the cabinet: drawer_sensor_s0 drawer_2 0.73 -> 0.93)."""
+"probably not"), the rest is fixed, and other parts' pixels are fixed background. A thin
+part (its core, eroded by the band, under ``thin_core`` of it) is re-cut in a band of
+``thin_band_px`` only: seen edge-on, a door is a few pixels wide and a 3 px band leaves
+GrabCut almost no certain core; it cut the shipped sample's door from IoU 0.56 to 0.15 in its
+worst frame and grew it by 3 px a side in others (its replay check then failed). In a 1 px
+band that frame goes 0.56 -> 0.69 and a laptop lid nearly closed at frame 0 0.69 -> 0.85.
+A wide part may change more (a drawer's label spilling onto the cabinet: drawer_sensor_s0
+drawer_2 0.73 -> 0.93)."""
 
 from __future__ import annotations
 
@@ -28,8 +30,8 @@ class SnapConfig:
     iterations: int = 3  # GrabCut iterations
     margin_px: int = 10  # context around the band given to GrabCut's colour models
     min_pixels: int = 20  # parts smaller than this are left as they are
-    max_change: float = 0.1  # a re-cut of a thin part that changes more than this fraction of it is refused
-    thin_core: float = 0.5  # thin: the part's core (eroded by the band) holds less than this fraction of it
+    thin_core: float = 0.5  # thin: the part's core (eroded by band_px) holds less than this fraction of it
+    thin_band_px: int = 1  # ... and is re-cut in this narrower band
 
 
 def snap_part(labels: np.ndarray, k: int, image: np.ndarray, cfg: SnapConfig) -> np.ndarray:
@@ -39,7 +41,11 @@ def snap_part(labels: np.ndarray, k: int, image: np.ndarray, cfg: SnapConfig) ->
     if int(m.sum()) < cfg.min_pixels:
         return labels
     ker = np.ones((2 * cfg.band_px + 1,) * 2, np.uint8)
-    inner, outer = cv2.erode(m, ker), cv2.dilate(m, ker)
+    inner = cv2.erode(m, ker)
+    if inner.sum() < cfg.thin_core * m.sum():  # thin (an edge-on door): a 3 px band would re-cut most of it
+        ker = np.ones((2 * cfg.thin_band_px + 1,) * 2, np.uint8)
+        inner = cv2.erode(m, ker)
+    outer = cv2.dilate(m, ker)
     gc = np.full(m.shape, cv2.GC_BGD, np.uint8)
     gc[outer > 0] = cv2.GC_PR_BGD
     gc[m > 0] = cv2.GC_PR_FGD
@@ -63,8 +69,6 @@ def snap_part(labels: np.ndarray, k: int, image: np.ndarray, cfg: SnapConfig) ->
     win = out[y0:y1, x0:x1]
     win[band & part & (win == 0)] = k
     win[band & ~part & (win == k)] = 0
-    if ((out == k) != (m > 0)).sum() > cfg.max_change * m.sum() and inner.sum() < cfg.thin_core * m.sum():
-        return labels  # a thin, edge-on part (the sample's open door): its certain core is too small to model
     return out
 
 

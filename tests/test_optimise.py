@@ -225,3 +225,26 @@ def test_liftchair_is_helical_rt(synth_capture):
     start, end = 0.1 * abs(gt[1]["rotation"][-1]), abs(sign * pm.phi[-1] - gt[1]["rotation"][-1])
     assert end < 0.7 * start, (pm.phi[-1], gt[1]["rotation"][-1])  # measured 0.156 -> 0.087 rad: absolute
     # per-frame joints correct a joint-wide scale error only slowly (each frame moves when sampled)
+
+
+def test_parts_too_small_to_render_keep_the_init_motion():
+    """keep_small_parts: a retained part under min_px frame-0 pixels (capture resolution) gets
+    the init's motion back, a larger one keeps the optimised motion; the ids are recorded."""
+    from types import SimpleNamespace
+
+    from video2sim.initialise import PartMotion
+    from video2sim.optimise.pipeline import keep_small_parts
+
+    n = 5
+    lab = np.zeros((40, 50), np.int32)
+    lab[:20, :20] = 1  # 400 px
+    lab[30:35, 30:40] = 3  # 50 px; init part 2 was pruned
+
+    def pm(tag):
+        return PartMotion("R", np.array([0, 0, 1.0]), np.zeros(3) + tag, np.linspace(0, 1, n), np.zeros(n), None, 0.2)
+
+    init = SimpleNamespace(labels=[lab] * n, parts=[pm(1), pm(2), pm(3)])
+    res = SimpleNamespace(kept=[1, 3], parts=[pm(10), pm(30)], stats={})
+    keep_small_parts(init, res, min_px=64 * 4)
+    assert res.parts[0].point[0] == 10 and res.parts[1].point[0] == 3
+    assert res.stats["init_motion"] == [2]

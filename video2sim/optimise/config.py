@@ -55,6 +55,10 @@ class OptimConfig:
     # sample cabinet, a 40-frame lift chair and drawer, the cupboard / door / swivel bench scenes and the
     # test scenes: true components 0.33-0.82; spurious ones (a door's slide along its hinge, a drawer's
     # tilt, a static patch's drift) -0.31-0.10; 0.2 lies in the gap
+    min_part_render_px: float = 64.0  # a part under this many frame-0 pixels at the render resolution (x
+    # downscale^2 at the capture's) keeps the init's motion and labels (pipeline.keep_small_parts); the faucet
+    # lever is 117 px at 256x192, 29 px at the fast preset's 128x96: optimised, AE 2.9 -> 8.9 deg, IoU 0.51 -> 0.09;
+    # the laptop lid (584 px, 146 at 128x96) gains from the optimisation: AE 3.2 -> 2.2 deg, IoU 0.69 -> 0.88
     explain_min_init: float = 0.1  # the bar for a component the init's track-based model selection also
     # found (classify.decide; not with --no-axis-init). The spurious components measured above were not
     # init-typed; the swivel chair's true rise explains 0.16 (fast, sensor) and was dropped at 0.2

@@ -24,7 +24,21 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     res = optimise(frames, init_res.parts, init_res.tracks, cfg, progress)
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
+    keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
     return res
+
+
+def keep_small_parts(init_res, res: OptimResult, min_px: float) -> None:
+    """Retained parts that cover fewer than min_px pixels of frame 0 at the capture's resolution
+    take the init's motion back (in place; res.stats["init_motion"] = their new ids): at the
+    render resolution they are a few dozen pixels, too few for the losses to measure (the
+    faucet lever, 29 px at the fast preset: AE 2.9 -> 8.9 deg, IoU 0.51 -> 0.09)."""
+    small = []
+    for k, old in enumerate(res.kept, start=1):
+        if int((init_res.labels[0] == old).sum()) < min_px:
+            res.parts[k - 1] = init_res.parts[old - 1]
+            small.append(k)
+    res.stats["init_motion"] = small
 
 
 def refit_turned(cap, labels: list[np.ndarray], res: OptimResult, min_share: float) -> None:
@@ -87,7 +101,10 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
             from video2sim.boundaries import snap_labels
 
             cap = with_poses(load_transforms(capture), init_res)
+            init_labels = [lab.copy() for lab in labels]  # render_labels may write into its fallback
             labels, _ = capture_labels(cap, res.scene, res.parts, labels)
+            for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
+                labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]
             labels = snap_labels(labels, [cap.image(i) for i in range(cap.num_frames)])
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -98,14 +98,11 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
             from video2sim.capture import load_transforms
             from video2sim.optimise.labels import capture_labels
 
-            from video2sim.boundaries import snap_labels
-
             cap = with_poses(load_transforms(capture), init_res)
             init_labels = [lab.copy() for lab in labels]  # render_labels may write into its fallback
             labels, _ = capture_labels(cap, res.scene, res.parts, labels)
             for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
                 labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]
-            labels = snap_labels(labels, [cap.image(i) for i in range(cap.num_frames)])
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):
             write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
@@ -118,8 +115,7 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                             "segmentation": "rendered from the optimised Gaussians at the capture resolution "
                                             "(optimise/labels.py: front-most part surfels agreeing with the "
                                             "observed depth; the init label maps, retained parts renumbered, "
-                                            "where the render does not cover a pixel; borders snapped to the "
-                                            "image's edges, boundaries.py)" if capture is not None
+                                            "where the render does not cover a pixel)" if capture is not None
                                             else "the initialisation's label maps; pruned parts are static, the "
                                             "retained parts renumbered",
                             "checkpoint": "gaussians.npz", "config": asdict(cfg)},
@@ -151,7 +147,12 @@ def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: 
     t0 = time.perf_counter()
     cfg = preset(preset_name, **overrides)
     cap = load_transforms(capture)
-    init_res = run_init(cap, init_cfg or InitConfig(), progress=progress)
+    init_cfg = init_cfg or InitConfig()
+    # the optimisation starts from unsnapped labels (boundaries.py): meshed from snapped labels the
+    # shipped sample's door missed its replay check (mean IoU 0.876-0.895 < 0.90; unsnapped, as in
+    # session 5, 0.92); the snap refines `analyze --init-only`'s segmentation only
+    init_cfg = replace(init_cfg, seg=replace(init_cfg.seg, snap_edges=False))
+    init_res = run_init(cap, init_cfg, progress=progress)
     if not init_res.parts:
         raise UserError("no moving part found: open the part further, or check depth and poses")
     cap = with_poses(cap, init_res)

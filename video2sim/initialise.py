@@ -283,11 +283,7 @@ class Found:
 def reverse_motion(pm: PartMotion) -> PartMotion:
     """A motion found in the time-reversed video (joint values from its frame 0 = our last
     frame) -> the same screw in the forward video, joint values from our frame 0."""
-    phi, alpha = pm.phi[::-1] - pm.phi[-1], pm.alpha[::-1] - pm.alpha[-1]
-    d = pm.direction
-    main = phi if pm.motion_type in ("R", "RT") else alpha
-    if main[np.argmax(np.abs(main))] < 0:
-        d, phi, alpha = -d, -phi, -alpha
+    d, phi, alpha = _orient(pm.direction, pm.phi[::-1] - pm.phi[-1], pm.alpha[::-1] - pm.alpha[-1], pm.motion_type)
     return PartMotion(pm.motion_type, d, pm.point, phi, alpha, pm.pitch, pm.radius)
 
 

@@ -453,16 +453,6 @@ def static_residual(sets: list, c2w: np.ndarray, min_disp: float = 0.01) -> floa
     return float(np.quantile(r, 0.75)) if len(r) >= 3 else 0.0
 
 
-def _orient(pm):
-    """The motion with its axis flipped so the larger excursion (the opening) is positive."""
-    from video2sim.initialise import PartMotion
-
-    main = pm.phi if pm.motion_type in ("R", "RT") else pm.alpha
-    if main[np.argmax(np.abs(main))] < 0:
-        return PartMotion(pm.motion_type, -pm.direction, pm.point, -pm.phi, -pm.alpha, pm.pitch, pm.radius)
-    return pm
-
-
 def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_radii: float = 15.0, min_gain: float = 3.0,
                  grow_rounds: int = 2, refine: bool = False, fit_r=None):
     """initialise.PartMotion of one small part from its track sets (TrackSet), or None. R and T
@@ -476,7 +466,7 @@ def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_ra
     small part pull it off by degrees). Returns (the motion or None, the track sets it was fitted
     to)."""
     from video2sim.icp import joint_search, refine_screw
-    from video2sim.initialise import PartMotion, _depth_of, _normals_at
+    from video2sim.initialise import PartMotion, _depth_of, _normals_at, _orient
     from video2sim.screw import motion_type
 
     n = sets[0].X.shape[1]
@@ -536,7 +526,8 @@ def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_ra
     if refine:
         src = X0[np.isfinite(X0).all(1)]
         d, q = refine_screw(src, _normals_at(clouds[0], K, c2w[0], src), d, q, mt, phi, alpha, clouds, K, c2w)
-    return _orient(PartMotion(mt, d, q, phi, alpha, None, radius)), sets
+    d, phi, alpha = _orient(d, phi, alpha, mt)  # the opening positive
+    return PartMotion(mt, d, q, phi, alpha, None, radius), sets
 
 
 def _track_sets(images, depths, K, c2w, found: list, cfg, sc: SmallPartConfig, flow, reverse: bool) -> list:

@@ -78,8 +78,6 @@ def relabel(labels: list[np.ndarray], kept: list[int]) -> list[np.ndarray]:
 def with_poses(cap, init_res):
     """The capture with the camera poses the initialisation used (estimated ones replace the
     capture's, InitConfig.estimate_poses)."""
-    from dataclasses import replace
-
     from video2sim.geometry import GL_TO_CV
 
     c2w = getattr(init_res, "c2w_cv", None)
@@ -99,7 +97,7 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
             from video2sim.optimise.labels import capture_labels
 
             cap = with_poses(load_transforms(capture), init_res)
-            init_labels = [lab.copy() for lab in labels]  # render_labels may write into its fallback
+            init_labels = labels
             labels, _ = capture_labels(cap, res.scene, res.parts, labels)
             for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
                 labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]

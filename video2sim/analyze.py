@@ -26,6 +26,7 @@ from video2sim.initialise import (
 from video2sim.segment import (
     SegConfig,
     frame_labels,
+    grow_labels,
     label_frames,
     prune_parts,
     texture_image,
@@ -107,6 +108,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
                for k, f in enumerate(found, start=1)]
     Ms = [pm.transforms() for pm in motions]
     lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
+    lab0 = grow_labels(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
     labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress), images)
     t_seg = time.perf_counter()
     track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}

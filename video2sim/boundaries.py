@@ -62,6 +62,7 @@ def snap_part(labels: np.ndarray, k: int, image: np.ndarray, cfg: SnapConfig) ->
         return labels
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
     bgr = np.ascontiguousarray(image[y0:y1, x0:x1, ::-1])
+    cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's global RNG: same input, same cut, whatever ran before
     cv2.grabCut(bgr, sub, None, bgd, fgd, cfg.iterations, cv2.GC_INIT_WITH_MASK)
     part = np.isin(sub, (cv2.GC_FGD, cv2.GC_PR_FGD))  # [h', w'] bool
     band = outer[y0:y1, x0:x1] > 0

@@ -63,10 +63,33 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
     depth where the part has moved (point-to-plane, projective association, Huber weights;
     Gauss-Newton steps on 2 direction + 2 position parameters, direction only for T).
     src [P, 3] / src_n [P, 3]: the part at frame 0. Returns (direction [3], point [3])."""
+    d, q, _, _, _, _ = refine_screw_joints(src, src_n, direction, point, kind, phi, alpha, clouds, K, c2w, rounds=rounds,
+                                        max_dist=max_dist, free_joints=False)
+    return d, q
+
+
+def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
+                        alpha: np.ndarray, clouds, K, c2w, rounds: int = 30, max_dist: float = 0.03,
+                        free_joints: bool = True, huber: float = 0.005, huber_start: float = 0.02,
+                        min_assoc: int = 30, tol: float = 1e-4):
+    """Refine one screw axis and, with ``free_joints``, the joint values phi / alpha [N] of the
+    frames where the part has moved, together against those frames' depth (point-to-plane,
+    projective association re-made each round, Huber weights shrinking from huber_start to
+    huber; Levenberg-Marquardt steps with a step-doubling test on 2 direction + 2 position
+    parameters (direction only for T) plus one or two per frame). Fitted together, a tilted
+    axis cannot hide behind joint values that were measured along it: tracks sliding on a
+    plain door leave a rotation about the door's normal in its tracked transforms, which tilts
+    the fitted axis by degrees and over-rotates the frames measured along it, and refining the
+    axis with those joint values held keeps both. src [P, 3] / src_n [P, 3]: the part at
+    frame 0. Returns (direction [3], point [3], phi [N], alpha [N], frames [list]: those whose
+    depth took part (at least min_assoc points associated))."""
     d = np.asarray(direction, float) / np.linalg.norm(direction)
     q = np.asarray(point, float).copy()
+    phi, alpha = np.asarray(phi, float).copy(), np.asarray(alpha, float).copy()
     n = len(phi)
-    use_phi = kind in ("R", "RT")
+    use_phi, use_alpha = kind in ("R", "RT"), kind in ("T", "RT")
+    na = 4 if use_phi else 2  # axis parameters
+    nj = (int(use_phi) + int(use_alpha)) if free_joints else 0  # per-frame parameters
     a = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
 
     def residuals(dv, qv, t, ph, al, assoc=None):
@@ -79,7 +102,10 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
         return np.einsum("ij,ij->i", Q[m] - tgt, nt), assoc
 
     eps = 1e-5
-    for _ in range(rounds):
+    frames: list[int] = []
+    scale = float("nan")
+    for it in range(rounds):
+        hub = max(huber, huber_start * 0.8 ** it) if free_joints else huber
         e1 = np.cross(d, a)
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(d, e1)
@@ -88,26 +114,61 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
             dv = d + p[0] * e1 + p[1] * e2
             return dv / np.linalg.norm(dv), q + p[2] * e1 + p[3] * e2
 
-        frames = [t for t in range(1, n) if abs(phi[t]) > 0.05 or abs(alpha[t]) > 0.01]
-        if not frames:
+        moved = [t for t in range(1, n) if abs(phi[t]) > 0.05 or abs(alpha[t]) > 0.01]
+        base = {t: residuals(d, q, t, phi[t], alpha[t]) for t in moved}
+        frames = [t for t in moved if len(base[t][0]) >= (min_assoc if free_joints else 1)]
+        if not frames or sum(len(base[t][0]) for t in frames) < 10:
             break
-        base = [residuals(d, q, t, phi[t], alpha[t]) for t in frames]
-        r = np.concatenate([b[0] for b in base])
-        if len(r) < 10:
-            break
-        nparam = 4 if use_phi else 2
-        J = np.zeros((len(r), nparam))
-        for k in range(nparam):
+        blocks, rs = [], []
+        for i, t in enumerate(frames):
+            r, assoc = base[t]
+            J = np.zeros((len(r), na + nj * len(frames)))
+            for k in range(na):
+                p = np.zeros(4)
+                p[k] = eps
+                J[:, k] = (residuals(*axis_of(p), t, phi[t], alpha[t], assoc)[0] - r) / eps
+            c = na + nj * i
+            if nj and use_phi:
+                J[:, c] = (residuals(d, q, t, phi[t] + eps, alpha[t], assoc)[0] - r) / eps
+                c += 1
+            if nj and use_alpha:
+                J[:, c] = (residuals(d, q, t, phi[t], alpha[t] + eps, assoc)[0] - r) / eps
+            blocks.append(J)
+            rs.append(r)
+        J, r = np.concatenate(blocks), np.concatenate(rs)
+        w = 1.0 / np.maximum(1.0, np.abs(r) / hub)
+        Jw = J * w[:, None]
+        H = Jw.T @ Jw
+        if free_joints:  # a frame whose depth barely constrains its joint value stays put
+            H += 1e-3 * np.diag(np.diag(H) + 1e-9)
+        step = -np.linalg.solve(H, Jw.T @ (r * w))
+
+        def stepped(scale):
             p = np.zeros(4)
-            p[k] = eps
+            p[:na] = scale * step[:na]
             dv, qv = axis_of(p)
-            J[:, k] = (np.concatenate([residuals(dv, qv, t, phi[t], alpha[t], b[1])[0] for t, b in zip(frames, base)]) - r) / eps
-        wgt = 1.0 / np.maximum(1.0, np.abs(r) / 0.005)
-        step = np.linalg.lstsq(J * wgt[:, None], -r * wgt, rcond=None)[0]
-        p = np.zeros(4)
-        p[:nparam] = step
-        d, q = axis_of(p)
-    return d, q
+            ph, al = phi.copy(), alpha.copy()
+            for i, t in enumerate(frames):
+                c = na + nj * i
+                if nj and use_phi:
+                    ph[t] += scale * step[c]
+                    c += 1
+                if nj and use_alpha:
+                    al[t] += scale * step[c]
+            return dv, qv, ph, al
+
+        def cost(cand):  # Huber cost on this round's associations
+            dv, qv, ph, al = cand
+            e = np.abs(np.concatenate([residuals(dv, qv, t, ph[t], al[t], base[t][1])[0] for t in frames]))
+            return float(np.where(e < hub, 0.5 * e ** 2, hub * (e - 0.5 * hub)).sum())
+
+        # the linearised step undershoots while far off (the Huber weights cut the big residuals): try it doubled
+        cands = [stepped(1.0)] + ([stepped(2.0)] if free_joints else [])
+        d, q, phi, alpha = min(cands, key=cost)
+        scale = float(1.4826 * np.median(np.abs(r)))
+        if np.abs(step[:na]).max() < tol:
+            break
+    return d, q, phi, alpha, frames, scale
 
 
 def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, x_prev, depth: np.ndarray, K, c2w,

@@ -32,7 +32,11 @@ class AxisConfig:
     occam_ratio: float = 1.5  # R or T instead of RT if its track residual (75th percentile) is within this factor
     pitch_rms_frac: float = 0.1  # helical if |alpha - pitch*phi| rms <= this x max|alpha| (and <= 1 cm)
     max_reverse_area_ratio: float = 0.5  # a part found in the reversed video: its frame-0 / last-frame image area
-    join_min_gain: float = 0.02  # depth-score gain (per point and frame) a part found by both passes needs to take the joined motion
+    # depth-score gain (per point and frame) a part found by both passes needs to take the joined motion; a veto more
+    # than a test: the 30-frame swivel's tracked 9 cm rise scores 0.002 below the turn alone (the turn refined with its
+    # joint values against depth), the 60-frame one 0.026 above; a door's reversed copy loses 0.04 and 0.18
+    join_min_gain: float = -0.01
+    refine_joints: bool = True  # R / RT: refine the axis and the joint values together against depth (icp.refine_screw_joints)
 
 
 @dataclass
@@ -163,7 +167,10 @@ def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, 
         span = (float(np.clip(3 * v_phi, np.radians(3.0), np.radians(25.0))), float(np.clip(3 * v_alpha, 0.01, 0.06)))
         for t in range(last_tracked + 1, n):  # tracks lost: search along the axis
             _search_joint(src, src_n, d, q, mt, phi, alpha, t, t - 1, clouds, K, c2w, span=span)
-        d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
+        if cfg.refine_joints and mt != "T":  # a drawer's front cannot tell a tilted slide from a straight one: its tracks can
+            d, q, phi, alpha = _refine_with_joints(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w, span, last_tracked)
+        else:
+            d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
     d, phi, alpha = _orient(d, phi, alpha, mt)
     pitch = None
     if mt == "RT" and np.abs(phi).max() > 1e-6:
@@ -172,6 +179,29 @@ def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, 
         if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()):
             pitch = p
     return PartMotion(mt, d, q, phi, alpha, pitch, radius)
+
+
+def _refine_with_joints(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.ndarray, clouds, K, c2w, span,
+                        last_tracked: int):
+    """Axis (d, q) and joint values phi / alpha [N] refined together against the depth of the
+    frames where the part shows (icp.refine_screw_joints); the frames after the last of those
+    and after the last tracked one (the part turned away or out of view, its joint values
+    searched along the old axis) are searched again along the new axis. Kept only if
+    every frame's depth agrees at least as well as with the axis refined alone
+    (icp.refine_screw, joint values held). Returns (d, q, phi, alpha)."""
+    from video2sim.icp import refine_screw, refine_screw_joints
+
+    d1, q1, phi1, alpha1, seen, scale = refine_screw_joints(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
+    if seen:
+        for t in range(max(max(seen), last_tracked) + 1, len(phi)):
+            _search_joint(src, src_n, d1, q1, mt, phi1, alpha1, t, t - 1, clouds, K, c2w, span=span)
+    d0, q0 = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
+    M1 = np.stack([screw_transform(d1, q1, p, a) for p, a in zip(phi1, alpha1)])
+    M0 = np.stack([screw_transform(d0, q0, p, a) for p, a in zip(phi, alpha)])
+    sigma = (max(0.002, scale), 0.0)  # the depth's own noise, as the refinement's residuals measure it
+    if _depth_score(src, src_n, M1, clouds, K, c2w, sigma) >= _depth_score(src, src_n, M0, clouds, K, c2w, sigma):
+        return d1, q1, phi1, alpha1
+    return d0, q0, phi, alpha
 
 
 def _search_joint(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.ndarray, t: int, t_from: int,
@@ -196,10 +226,13 @@ def _orient(d: np.ndarray, phi: np.ndarray, alpha: np.ndarray, mt: str):
     return d, phi, alpha
 
 
-def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w) -> float:
+def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w, sigma=None) -> float:
     """Agreement of the part's frame-0 points src [P, 3] (normals src_n [P, 3]) carried by the
     transforms M [N, 4, 4] with every frame's depth: front-facing points score +1 where the depth
-    agrees and -2 where the frame sees through them; mean per point and frame."""
+    agrees and -2 where the frame sees through them; mean per point and frame. With ``sigma``
+    (abs m, rel of depth), an agreeing point scores exp(-dz^2 / 2 sigma^2) instead of 1: the
+    agreement tolerance (1.5 cm + 2 %) is wide, and within it a door over-rotated by 2 deg
+    scored as well as the true motion."""
     from video2sim.geometry import project
 
     total = 0.0
@@ -216,7 +249,12 @@ def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c
         dz[ok] = z_img[px[ok, 1], px[ok, 0]]
         ok &= dz > 0
         tol = 0.015 + 0.02 * z
-        total += (ok & (np.abs(dz - z) < tol)).sum() - 2.0 * (ok & (dz > z + tol)).sum()
+        if sigma is None:
+            agree = (ok & (np.abs(dz - z) < tol)).sum()
+        else:
+            sg = sigma[0] + sigma[1] * z
+            agree = np.where(ok & (np.abs(dz - z) < tol), np.exp(-0.5 * ((dz - z) / sg) ** 2), 0.0).sum()
+        total += agree - 2.0 * (ok & (dz > z + tol)).sum()
     return total / max(1, len(src) * (len(M) - 1))
 
 
@@ -387,14 +425,14 @@ def _join_passes(g: Found, f: Found, n: int, cfg: AxisConfig, clouds, K, c2w) ->
     return Found(pm, g.ref, g.uv_ref, g.X0, g.Xt, T0)
 
 
-def _depth_score_at(X0: np.ndarray, motion: PartMotion, clouds, K, c2w, max_pts: int = 1000) -> float:
+def _depth_score_at(X0: np.ndarray, motion: PartMotion, clouds, K, c2w, max_pts: int = 1000, sigma=None) -> float:
     """_depth_score of a motion at a part's frame-0 points X0 [G, 3] (NaN rows skipped; at most
     max_pts, a fixed random subset)."""
     src = X0[np.isfinite(X0).all(1)]
     if len(src) > max_pts:
         src = src[np.random.default_rng(0).choice(len(src), max_pts, replace=False)]
     src_n = _normals_at(clouds[0], K, c2w[0], src)
-    return _depth_score(src, src_n, motion.transforms(), clouds, K, c2w)
+    return _depth_score(src, src_n, motion.transforms(), clouds, K, c2w, sigma)
 
 
 def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> int:

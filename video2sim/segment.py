@@ -44,6 +44,7 @@ class SegConfig:
     depth_abs: float = 0.015  # depth agreement, m
     depth_rel: float = 0.02  # of depth
     region_dilate_px: int = 15
+    grow_rounds: int = 2  # frame-0 labels re-tested in a region grown from themselves (grow_labels)
     min_part_pixels: int = 40  # at frame 0, full resolution
     min_track_support: float = 0.3  # fraction of a group's own tracks its frame-0 label must keep
     texture_tol: float = 12.0  # grey levels: texture difference at which a depth agreement counts (1 + e^-1) / 2
@@ -413,6 +414,30 @@ def frame_labels(t: int, X0s: list, motions: list, depths, K, c2w, cfg: SegConfi
     region = cv2.dilate(splat, np.ones((2 * cfg.region_dilate_px + 1,) * 2, np.uint8)) > 0
     return clean_labels(hypothesis_labels(t, depths, K, c2w, motions, region, cfg, textures), len(motions),
                         cfg.min_part_pixels)
+
+
+def grow_labels(lab0: np.ndarray, X0s: list, motions: list, depths, K, c2w, cfg: SegConfig, textures=None) -> np.ndarray:
+    """Frame-0 labels [H, W] tested again, cfg.grow_rounds times, in a region grown from the
+    labels themselves: frame_labels tests pixels within region_dilate_px of a part's tracks only,
+    and a plain part (a black fridge door) has tracks on a fraction of it. Each part keeps the
+    pieces of its new label that touch its previous one: a stray track's neighbourhood that
+    grew into a region of its own (the floor below a drawer) is dropped. X0s[k-1] [G, 3]: part
+    k's track points at frame 0; motions[k-1] [N, 4, 4]."""
+    from video2sim.geometry import backproject
+
+    P0 = backproject(depths[0], K, c2w[0])
+    for _ in range(cfg.grow_rounds):
+        grown = [np.concatenate([X0, P0[(lab0 == k) & (depths[0] > 0)]]) for k, X0 in enumerate(X0s, start=1)]
+        new = frame_labels(0, grown, motions, depths, K, c2w, cfg, textures)
+        out = np.zeros_like(new)
+        for k in range(1, len(X0s) + 1):
+            _, comp = cv2.connectedComponents((new == k).astype(np.uint8), connectivity=8)
+            keep = np.unique(comp[(lab0 == k) & (new == k)])
+            out[np.isin(comp, keep[keep > 0])] = k
+        if np.array_equal(out, lab0):
+            break
+        lab0 = out
+    return lab0
 
 
 def prune_parts(found: list, depths, K, c2w, cfg: SegConfig, textures=None) -> tuple[list, dict]:

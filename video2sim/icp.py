@@ -141,20 +141,22 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
         H = Jw.T @ Jw
         if free_joints:  # a frame whose depth barely constrains its joint value stays put
             H += 1e-3 * np.diag(np.diag(H) + 1e-9)
-        step = -np.linalg.solve(H, Jw.T @ (r * w))
+            step = -np.linalg.solve(H, Jw.T @ (r * w))
+        else:  # axis only: plain Gauss-Newton, as refine_screw always did
+            step = np.linalg.lstsq(Jw, -r * w, rcond=None)[0]
 
-        def stepped(scale):
+        def stepped(factor):
             p = np.zeros(4)
-            p[:na] = scale * step[:na]
+            p[:na] = factor * step[:na]
             dv, qv = axis_of(p)
             ph, al = phi.copy(), alpha.copy()
             for i, t in enumerate(frames):
                 c = na + nj * i
                 if nj and use_phi:
-                    ph[t] += scale * step[c]
+                    ph[t] += factor * step[c]
                     c += 1
                 if nj and use_alpha:
-                    al[t] += scale * step[c]
+                    al[t] += factor * step[c]
             return dv, qv, ph, al
 
         def cost(cand):  # Huber cost on this round's associations
@@ -162,9 +164,10 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
             e = np.abs(np.concatenate([residuals(dv, qv, t, ph[t], al[t], base[t][1])[0] for t in frames]))
             return float(np.where(e < hub, 0.5 * e ** 2, hub * (e - 0.5 * hub)).sum())
 
-        # the linearised step undershoots while far off (the Huber weights cut the big residuals): try it doubled
-        cands = [stepped(1.0)] + ([stepped(2.0)] if free_joints else [])
-        d, q, phi, alpha = min(cands, key=cost)
+        if free_joints:  # the linearised step undershoots while far off (the Huber weights cut the big residuals): try it doubled
+            d, q, phi, alpha = min((stepped(1.0), stepped(2.0)), key=cost)
+        else:
+            d, q, phi, alpha = stepped(1.0)
         scale = float(1.4826 * np.median(np.abs(r)))
         if np.abs(step[:na]).max() < tol:
             break

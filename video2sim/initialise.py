@@ -196,9 +196,9 @@ def _refine_with_joints(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.nd
         for t in range(max(max(seen), last_tracked) + 1, len(phi)):
             _search_joint(src, src_n, d1, q1, mt, phi1, alpha1, t, t - 1, clouds, K, c2w, span=span)
     d0, q0 = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
-    M1 = np.stack([screw_transform(d1, q1, p, a) for p, a in zip(phi1, alpha1)])
-    M0 = np.stack([screw_transform(d0, q0, p, a) for p, a in zip(phi, alpha)])
-    sigma = (max(0.002, scale), 0.0)  # the depth's own noise, as the refinement's residuals measure it
+    M1 = PartMotion(mt, d1, q1, phi1, alpha1, None, 0.0).transforms()
+    M0 = PartMotion(mt, d0, q0, phi, alpha, None, 0.0).transforms()
+    sigma = max(0.002, scale)  # the depth's own noise, as the refinement's residuals measure it
     if _depth_score(src, src_n, M1, clouds, K, c2w, sigma) >= _depth_score(src, src_n, M0, clouds, K, c2w, sigma):
         return d1, q1, phi1, alpha1
     return d0, q0, phi, alpha
@@ -226,13 +226,13 @@ def _orient(d: np.ndarray, phi: np.ndarray, alpha: np.ndarray, mt: str):
     return d, phi, alpha
 
 
-def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w, sigma=None) -> float:
+def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w, sigma: float | None = None) -> float:
     """Agreement of the part's frame-0 points src [P, 3] (normals src_n [P, 3]) carried by the
     transforms M [N, 4, 4] with every frame's depth: front-facing points score +1 where the depth
     agrees and -2 where the frame sees through them; mean per point and frame. With ``sigma``
-    (abs m, rel of depth), an agreeing point scores exp(-dz^2 / 2 sigma^2) instead of 1: the
-    agreement tolerance (1.5 cm + 2 %) is wide, and within it a door over-rotated by 2 deg
-    scored as well as the true motion."""
+    (m), an agreeing point scores exp(-dz^2 / 2 sigma^2) instead of 1: the agreement tolerance
+    (1.5 cm + 2 %) is wide, and within it a door over-rotated by 2 deg scored as well as the
+    true motion."""
     from video2sim.geometry import project
 
     total = 0.0
@@ -252,8 +252,7 @@ def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c
         if sigma is None:
             agree = (ok & (np.abs(dz - z) < tol)).sum()
         else:
-            sg = sigma[0] + sigma[1] * z
-            agree = np.where(ok & (np.abs(dz - z) < tol), np.exp(-0.5 * ((dz - z) / sg) ** 2), 0.0).sum()
+            agree = np.where(ok & (np.abs(dz - z) < tol), np.exp(-0.5 * ((dz - z) / sigma) ** 2), 0.0).sum()
         total += agree - 2.0 * (ok & (dz > z + tol)).sum()
     return total / max(1, len(src) * (len(M) - 1))
 
@@ -425,14 +424,14 @@ def _join_passes(g: Found, f: Found, n: int, cfg: AxisConfig, clouds, K, c2w) ->
     return Found(pm, g.ref, g.uv_ref, g.X0, g.Xt, T0)
 
 
-def _depth_score_at(X0: np.ndarray, motion: PartMotion, clouds, K, c2w, max_pts: int = 1000, sigma=None) -> float:
+def _depth_score_at(X0: np.ndarray, motion: PartMotion, clouds, K, c2w, max_pts: int = 1000) -> float:
     """_depth_score of a motion at a part's frame-0 points X0 [G, 3] (NaN rows skipped; at most
     max_pts, a fixed random subset)."""
     src = X0[np.isfinite(X0).all(1)]
     if len(src) > max_pts:
         src = src[np.random.default_rng(0).choice(len(src), max_pts, replace=False)]
     src_n = _normals_at(clouds[0], K, c2w[0], src)
-    return _depth_score(src, src_n, motion.transforms(), clouds, K, c2w, sigma)
+    return _depth_score(src, src_n, motion.transforms(), clouds, K, c2w)
 
 
 def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> int:

@@ -82,10 +82,10 @@ class Observations:
 
 def load_observations(capture_dir: str | Path, analysis_dir: str | Path | None = None) -> Observations:
     capture = load_transforms(capture_dir)
-    if analysis_dir is not None:  # the poses the analysis used (estimated ones replace the capture's)
-        from video2sim.poses import with_analysis_poses
+    if analysis_dir is not None:  # the poses and depth the analysis used (estimated poses, re-aligned depth)
+        from video2sim.poses import analysed_capture
 
-        capture = with_analysis_poses(capture, analysis_dir)
+        capture = analysed_capture(capture, analysis_dir)
     if capture.c2w_gl is None:
         raise UserError(f"{capture_dir}: transforms.json has no camera poses (transform_matrix): "
                         "the replay renders from each frame's camera, so the capture needs poses")

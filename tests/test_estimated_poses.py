@@ -15,7 +15,7 @@ from video2sim.capture import load_transforms
 from video2sim.errors import UserError
 from video2sim.geometry import GL_TO_CV
 from video2sim.metrics import axis_angle_deg, evaluate_scene, line_distance, summarize
-from video2sim.poses import DEFAULT_C2W0, pose_errors, with_analysis_poses
+from video2sim.poses import DEFAULT_C2W0, analysed_capture, pose_errors
 
 DOOR = dict(frames=24, width=128, height=96, depth="sensor", seed=5)
 
@@ -58,13 +58,13 @@ def test_estimated_poses_through_the_cli(synth_capture, tmp_path):
     assert m["TA"] == 1.0 and m["FP"] == 0 and m["IOU"] >= 0.85, m
     assert m["AE"] <= 6.0 and m["PE"] <= 3.0, m
     # export / check / report mesh and replay on the poses the analysis used
-    np.testing.assert_allclose(with_analysis_poses(load_transforms(cap), out).c2w_cv, est, atol=1e-12)
+    np.testing.assert_allclose(analysed_capture(load_transforms(cap), out).c2w_cv, est, atol=1e-12)
     short = tmp_path / "short"
     short.mkdir()
     three = {**poses, "transform_matrix": poses["transform_matrix"][:3]}
     (short / "analysis.json").write_text(json.dumps({**doc, "poses": three}))
     with pytest.raises(UserError, match="pass the capture that was analysed"):
-        with_analysis_poses(load_transforms(cap), short)
+        analysed_capture(load_transforms(cap), short)
 
 
 def test_capture_without_poses_is_estimated(synth_capture, tmp_path):

@@ -651,10 +651,10 @@ def from_analysis(
     from video2sim.capture import load_transforms, read_label_map
     from video2sim.meshing import mesh_links
 
-    from video2sim.poses import with_analysis_poses
+    from video2sim.poses import analysed_capture
 
     analysis_dir = Path(analysis_dir)
-    capture = with_analysis_poses(load_transforms(capture_dir), analysis_dir)  # estimated poses, if it used them
+    capture = analysed_capture(load_transforms(capture_dir), analysis_dir)  # its estimated poses and re-aligned depth
     parts, an = load_analysis_parts(analysis_dir)
     if parts[0].num_frames != capture.num_frames:
         raise UserError(f"{analysis_dir}/analysis.json has {parts[0].num_frames} frames but the capture "

@@ -29,6 +29,8 @@ class Capture:
     c2w_gl: np.ndarray | None  # [N, 4, 4] camera-to-world, OpenGL axes, or None
     meta: dict = field(default_factory=dict)
     Ks: np.ndarray | None = None  # [N, 3, 3] per-frame intrinsics when frames override them, else None
+    depth_fix: np.ndarray | None = None  # [N, 2] per-frame disparity (scale, shift) that depth() applies: the
+    # analysis' re-alignment of drifting (monocular) depth, depth_align.py; None = the files as they are
 
     @property
     def num_frames(self) -> int:
@@ -68,6 +70,10 @@ class Capture:
                 f"depth {p.name} is {d.shape[1]}x{d.shape[0]} but images are "
                 f"{self.width}x{self.height}: resample depth to the image size"
             )
+        if self.depth_fix is not None:
+            from video2sim.depth_align import scale_shift
+
+            d = scale_shift(d, *self.depth_fix[i])
         return d
 
     @property

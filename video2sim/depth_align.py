@@ -41,6 +41,14 @@ def _scaled(K: np.ndarray, stride: int) -> np.ndarray:
     return Ks
 
 
+def scale_shift(depth: np.ndarray, s: float, b: float) -> np.ndarray:
+    """z-depth [H, W] (0 = invalid) corrected in disparity, 1/z' = s/z + b (0 where that is not positive)."""
+    valid = depth > 0
+    disp = s * np.where(valid, 1.0 / np.where(valid, depth, 1.0), 0.0) + b
+    ok = valid & (disp > 1e-6)
+    return np.where(ok, 1.0 / np.where(ok, disp, 1.0), 0.0).astype(depth.dtype)
+
+
 def fit_scale_shift(d_obs: np.ndarray, d_ref: np.ndarray, iters: int = 10, max_rel: float = 0.08) -> tuple[float, float]:
     """Robust fit of d_ref ~ s d_obs + b in disparity: starts from the median ratio, then
     iteratively reweighted least squares with Tukey's biweight (moving parts give large,
@@ -85,10 +93,7 @@ def align_depths(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, round
         dmed = 1.0 / np.median(d[valid])
         if abs((s * dmed + b) / dmed - 1.0) < min_change:
             return
-        disp = np.where(valid, 1.0 / np.where(valid, d, 1.0), 0.0)
-        disp = s * disp + b
-        ok = valid & (disp > 1e-6)
-        out[i] = np.where(ok, 1.0 / np.where(ok, disp, 1.0), 0.0)
+        out[i] = scale_shift(d, s, b)
         params[i] = [params[i, 0] * s, params[i, 1] * s + b]
 
     for i in range(1, n):
@@ -114,10 +119,13 @@ def align_if_drifting(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, 
     """Apply :func:`align_depths` only when its corrections look like monocular drift: on average
     at least ``min_mean`` of the median depth (sensor depth needs none) and nowhere more than
     ``max_change`` (larger ones mean large moving parts pulled the fit, not drift). Returns the
-    depths to use and a summary {"applied", "mean_change", "max_change"}."""
+    depths to use and a summary {"applied", "mean_change", "max_change"} (+ "scale_shift": the
+    applied [N, 2] disparity scale and shift per frame, when applied)."""
     aligned, params = align_depths(depths, K, c2w)
     med = np.array([1.0 / np.median(d[d > 0]) if (d > 0).any() else 1.0 for d in depths])
     change = np.abs((params[:, 0] * med + params[:, 1]) / med - 1.0)
     ok = change.mean() >= min_mean and change.max() <= max_change
     info = {"applied": bool(ok), "mean_change": float(change.mean()), "max_change": float(change.max())}
+    if ok:  # what every later stage applies to the capture's depth (Capture.depth_fix)
+        info["scale_shift"] = params.tolist()
     return (aligned if ok else depths), info

@@ -422,23 +422,34 @@ def estimate_capture_poses(cap, masks: Sequence[np.ndarray | None] | None = None
     return estimate_poses_rgb(images, Ks, depths, masks, c2w0, progress=progress)
 
 
-def with_analysis_poses(capture, analysis_dir):
-    """The :class:`~video2sim.capture.Capture` with the camera poses its analysis used: estimated
-    ones (analysis.json's ``poses`` block, ``transform_matrix`` [N, 4, 4] in OpenGL axes, as in
-    transforms.json) replace the capture's; otherwise the capture as it is."""
+def analysed_capture(capture, analysis_dir):
+    """The :class:`~video2sim.capture.Capture` as its analysis saw it: estimated camera poses
+    (analysis.json's ``poses`` block, ``transform_matrix`` [N, 4, 4] in OpenGL axes, as in
+    transforms.json) replace the capture's, and the per-frame re-alignment of drifting depth
+    (``preprocess.depth_alignment.scale_shift`` [N, 2], depth_align.py) is applied on read;
+    otherwise the capture as it is."""
     import json
     from dataclasses import replace
     from pathlib import Path
 
     path = Path(analysis_dir) / "analysis.json"
     try:
-        poses = json.loads(path.read_text()).get("poses") or {}
+        doc = json.loads(path.read_text())
     except (OSError, ValueError):
         return capture  # the caller reports a missing or torn analysis.json
-    if poses.get("source") != "estimated" or "transform_matrix" not in poses:
-        return capture
-    c2w = np.asarray(poses["transform_matrix"], dtype=np.float64)
-    if c2w.shape != (capture.num_frames, 4, 4):
-        raise UserError(f"{path} has estimated poses of shape {list(c2w.shape)} for {capture.num_frames} frames: "
-                        "pass the capture that was analysed, or rerun video2sim analyze")
-    return replace(capture, c2w_gl=c2w)
+    n = capture.num_frames
+    poses = doc.get("poses") or {}
+    if poses.get("source") == "estimated" and "transform_matrix" in poses:
+        c2w = np.asarray(poses["transform_matrix"], dtype=np.float64)
+        if c2w.shape != (n, 4, 4):
+            raise UserError(f"{path} has estimated poses of shape {list(c2w.shape)} for {n} frames: "
+                            "pass the capture that was analysed, or rerun video2sim analyze")
+        capture = replace(capture, c2w_gl=c2w)
+    fix = ((doc.get("preprocess") or {}).get("depth_alignment") or {}).get("scale_shift")
+    if fix is not None:
+        fix = np.asarray(fix, dtype=np.float64)
+        if fix.shape != (n, 2):
+            raise UserError(f"{path} has a depth re-alignment of shape {list(fix.shape)} for {n} frames: "
+                            "pass the capture that was analysed, or rerun video2sim analyze")
+        capture = replace(capture, depth_fix=fix)
+    return capture

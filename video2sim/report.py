@@ -266,9 +266,9 @@ def write_report(run_dir: str | Path, capture_dir: str | Path, run_state: dict |
 
     run_dir = Path(run_dir)
     analysis_dir, asset = run_dir / "analysis", run_dir / "asset"
-    from video2sim.poses import with_analysis_poses
+    from video2sim.poses import analysed_capture
 
-    cap = with_analysis_poses(load_transforms(capture_dir), analysis_dir)
+    cap = analysed_capture(load_transforms(capture_dir), analysis_dir)
     analysis = _read_json(analysis_dir / "analysis.json")
     sim_check = _read_json(asset / "sim_check.json")
     asset_json = _read_json(asset / "asset.json") or {}

@@ -36,6 +36,12 @@ class OptimConfig:
     lambda_normal: float = 500.0
     lambda_motion: float = 10.0
     lambda_dssim: float = 0.2
+    shading: bool = True  # per-part, per-frame colour gain (train.Shading; not in the paper: the paper preset
+    # turns it off). Fast, real init, sensor bench scenes: cupboard doors' mean AE 1.07 -> 0.65 deg (init 0.74),
+    # door 0.26 -> 0.16, liftchair 0.33 -> 0.26; fridge, drawers, swivel, flatdoor within the run-to-run noise
+    # (about 0.3 deg a part), laptop 0.90 -> 1.25
+    lr_shading: float = 5e-3
+    shading_prior: float = 1.0  # x sum of log_gain^2 (train.Shading.prior)
     use_rend: bool = True  # ablations (--no-rend-loss etc.)
     use_normal: bool = True
     use_motion: bool = True
@@ -109,6 +115,8 @@ class OptimConfig:
     refit_turned: bool = True  # chain their angles over the labelled depth points (sample cabinet door, fast:
     # per-frame angle error 2.80 -> 1.06 deg; fridge_sensor_s0 door_l 6.73 -> 4.67, freezer 2.73 -> 2.87)
     turned_min_share: float = 0.5  # a frame with less of the part's frame-0 surface facing its camera
+    snap_labels: bool = True  # the rendered label maps' borders re-cut along the image's edges (boundaries.py), as
+    # `analyze --init-only` does its own; the optimisation itself starts from unsnapped labels (pipeline.analyze_full)
     # runtime
     device: str = "cpu"
     backend: str = "auto"
@@ -123,7 +131,7 @@ def preset(name: str, **overrides) -> OptimConfig:
     """``paper``: the paper's iterations and thresholds at full resolution. ``fast``: fewer
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
-        cfg = OptimConfig(sh_degree=3)
+        cfg = OptimConfig(sh_degree=3, shading=False)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

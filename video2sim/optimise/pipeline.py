@@ -75,13 +75,19 @@ def relabel(labels: list[np.ndarray], kept: list[int]) -> list[np.ndarray]:
     return [lut[lab] for lab in labels]
 
 
-def with_poses(cap, init_res):
-    """The capture with the camera poses the initialisation used (estimated ones replace the
-    capture's, InitConfig.estimate_poses)."""
+def as_analysed(cap, init_res):
+    """The capture as the initialisation saw it: with the camera poses it used (estimated ones
+    replace the capture's, InitConfig.estimate_poses) and its re-aligned depth (monocular drift,
+    depth_align.py; Capture.depth_fix). The optimiser once read the raw files: on mono captures
+    its Gaussians, normal targets and label depth tests then carried the per-frame drift the
+    initialisation had removed."""
     from video2sim.geometry import GL_TO_CV
 
     c2w = getattr(init_res, "c2w_cv", None)
-    return cap if c2w is None else replace(cap, c2w_gl=np.asarray(c2w) @ GL_TO_CV)
+    if c2w is not None:
+        cap = replace(cap, c2w_gl=np.asarray(c2w) @ GL_TO_CV)
+    fix = (getattr(init_res, "preprocess", None) or {}).get("depth_alignment", {}).get("scale_shift")
+    return cap if fix is None else replace(cap, depth_fix=np.asarray(fix, np.float64))
 
 
 def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_name: str,
@@ -96,11 +102,15 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
             from video2sim.capture import load_transforms
             from video2sim.optimise.labels import capture_labels
 
-            cap = with_poses(load_transforms(capture), init_res)
+            cap = as_analysed(load_transforms(capture), init_res)
             init_labels = labels
             labels, _ = capture_labels(cap, res.scene, res.parts, labels)
             for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
                 labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]
+            if cfg.snap_labels:
+                from video2sim.boundaries import snap_labels
+
+                labels = snap_labels(labels, [cap.image(i) for i in range(cap.num_frames)])
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):
             write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
@@ -113,7 +123,9 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                             "segmentation": "rendered from the optimised Gaussians at the capture resolution "
                                             "(optimise/labels.py: front-most part surfels agreeing with the "
                                             "observed depth; the init label maps, retained parts renumbered, "
-                                            "where the render does not cover a pixel)" if capture is not None
+                                            "where the render does not cover a pixel)"
+                                            + ("; borders snapped to the image edges (boundaries.py)" if cfg.snap_labels else "")
+                                            if capture is not None
                                             else "the initialisation's label maps; pruned parts are static, the "
                                             "retained parts renumbered",
                             "checkpoint": "gaussians.npz", "config": asdict(cfg)},
@@ -153,7 +165,7 @@ def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: 
     init_res = run_init(cap, init_cfg, progress=progress)
     if not init_res.parts:
         raise UserError("no moving part found: open the part further, or check depth and poses")
-    cap = with_poses(cap, init_res)
+    cap = as_analysed(cap, init_res)
     res = run_optimise(cap, init_res, cfg, progress)
     write_full(out, init_res, res, cfg, preset_name, {"total_s": time.perf_counter() - t0}, capture)
     return init_res, res

@@ -30,6 +30,7 @@ class OptimResult:
     judged: dict = field(default_factory=dict)  # input part id -> type at iter_judge (None: pruned)
     timing: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    shading: "Shading | None" = None  # the learnt per-part, per-frame colour change (OptimConfig.shading)
 
 
 def _t(a, device):
@@ -88,6 +89,9 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         groups += [{"params": [m.direction], "lr": cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
                    {"params": [m.dphi], "lr": cfg.lr_dphi if cfg.joint_param == "increments" else cfg.lr_phi},
                    {"params": [m.dalpha], "lr": cfg.lr_dalpha if cfg.joint_param == "increments" else cfg.lr_alpha}]
+    shade = Shading(len(parts) + 1, n, dev) if cfg.shading else None  # per-part, per-frame colour gain
+    if shade is not None:
+        groups += [{"params": [shade.log_gain], "lr": cfg.lr_shading}]
     opt = torch.optim.Adam(groups, eps=1e-15)
     base_lr = [g["lr"] for g in opt.param_groups]
     gamma = cfg.lr_final_frac ** (1.0 / max(1, cfg.iterations))
@@ -107,7 +111,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
                 ok &= _init_inliers(parts[k - 1], Xt, cfg.motion_inlier_frac * radius[k])
             trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(ok, device=dev))
     data = {"img": img, "nrm": nrm, "view": view, "Ks": Ks, "w": w, "h": h, "bg": bg, "trk": trk,
-            "cull": cfg.cull_back_faces and init_joints}
+            "cull": cfg.cull_back_faces and init_joints, "shade": shade}
     history, judged = [], {}
     held = 1  # frames up to this one are in the sampled window
     warmup = cfg.frame_warmup_frac_init if init_joints else cfg.frame_warmup_frac
@@ -131,7 +135,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             if not (cfg.use_rend or cfg.use_normal):
                 break
             mu, qu = posed(scene.means, scene.quats, scene.part, motions, int(f))
-            out = _draw(mu, qu, scales, opacities, scene, view[f], Ks[f], w, h, bg, cfg, data["cull"])
+            out = _draw(mu, qu, scales, opacities, scene, view[f], Ks[f], w, h, bg, cfg, data["cull"], shade, int(f))
             if cfg.use_rend:
                 l_r = l_r + rend_loss(out["rgb"], img[f], cfg.lambda_dssim) / 2
             if cfg.use_normal:
@@ -146,6 +150,8 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             R, t = relative(motions[k], int(a), int(b))
             l_m = l_m + share * motion_loss(R, t, Xt[both, a], Xt[both, b], _trunc(cfg, radius[k]))
         loss = cfg.lambda_rend * l_r + cfg.lambda_normal * l_n + cfg.lambda_motion * l_m
+        if shade is not None:
+            loss = loss + cfg.shading_prior * shade.prior()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -154,8 +160,11 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             g["lr"] = 0.0 if frozen and i >= n_scene_groups else lr0 * gamma ** (it + 1)
         for k, m in motions.items():
             m.project_point(_t(centre[k], dev))
+        if frozen and shade is not None:  # the shading is appearance: it settles with the Gaussians
+            opt.param_groups[-1]["lr"] = cfg.lr_shading * gamma ** (it + 1)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
-            rec = {"iter": it, "rend": float(l_r.detach()), "normal": float(l_n.detach()), "motion": float(l_m.detach()), "total": float(loss.detach())}
+            rec = {"iter": it, "rend": float(l_r.detach()), "normal": float(l_n.detach()), "motion": float(l_m.detach()),
+                   "total": float(loss.detach())}
             history.append(rec)
             bar.set_postfix(rend=f"{rec['rend']:.4f}", normal=f"{rec['normal']:.3f}", motion=f"{rec['motion']:.4f}",
                             parts=len(motions))
@@ -173,7 +182,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     its = max(1, cfg.iterations)
     timing = {"optimise_s": t_end - t_start, "scene_init_s": t_loop - t_start, "iter_s": (t_end - t_loop) / its}
     stats.update(gaussians=int(len(scene.means)), width=w, height=h, iterations=cfg.iterations)
-    return OptimResult(result_parts, kept, scene, history, judged, timing, stats)
+    return OptimResult(result_parts, kept, scene, history, judged, timing, stats, shade)
 
 
 def _init_inliers(pm: PartMotion, Xt: np.ndarray, tol: float) -> np.ndarray:
@@ -191,13 +200,40 @@ def _init_inliers(pm: PartMotion, Xt: np.ndarray, tol: float) -> np.ndarray:
     return ok
 
 
+class Shading:
+    """Per-part, per-frame colour gain (not in the paper): frame f shows part k's (0 = static)
+    Gaussians with colour exp(log_gain[k, f]) * c per channel; frame 0 is the reference (gain
+    1). A part turning under fixed lights, a camera's headlight and exposure change a surface's
+    brightness from frame to frame, which the Gaussians' fixed colours cannot follow; without
+    this term the rendering loss pays for it with pose: a wrong axis that matches the
+    brightness better. No bias: with one, a part seen by a few pixels (a door edge-on) drifts
+    along the gain-bias trade-off. ``prior()`` (sum of log_gain^2) keeps such gains at 1."""
+
+    def __init__(self, num_labels: int, num_frames: int, device):
+        self.log_gain = torch.zeros(num_labels, max(num_frames - 1, 0), 3, device=device, requires_grad=True)
+
+    def apply(self, colors: torch.Tensor, part: torch.Tensor, f: int) -> torch.Tensor:
+        """colors [N, 3] (evaluated rgb) of Gaussians of part [N] -> as seen in frame f."""
+        return colors if f == 0 else colors * self.log_gain[part, f - 1].exp()
+
+    def prior(self) -> torch.Tensor:
+        return (self.log_gain ** 2).sum()
+
+
 def _draw(mu, qu, scales, opacities, scene: GaussianScene, view, K, w: int, h: int, bg, cfg: OptimConfig,
-          cull: bool) -> dict:
-    """Render posed surfels mu [N, 3], qu [N, 4]; with ``cull`` a surfel seen from behind is not
-    drawn (motion.facing)."""
+          cull: bool, shade: Shading | None = None, f: int = 0) -> dict:
+    """Render posed surfels mu [N, 3], qu [N, 4] as frame f; with ``cull`` a surfel seen from
+    behind is not drawn (motion.facing); with ``shade`` its colours are frame f's (Shading)."""
     if cull:
         opacities = opacities * facing(mu, qu, view)
-    return render(mu, qu, scales, opacities, scene.colors, view, K, w, h, sh_degree=scene.sh_degree, background=bg,
+    colors, sh = scene.colors, scene.sh_degree
+    if shade is not None:
+        if sh is not None:
+            from video2sim.splat.sh import sh_to_rgb
+
+            colors, sh = sh_to_rgb(sh, colors, mu, view), None
+        colors = shade.apply(colors, scene.part, f)
+    return render(mu, qu, scales, opacities, colors, view, K, w, h, sh_degree=sh, background=bg,
                   backend=cfg.backend)
 
 
@@ -238,7 +274,7 @@ def explained(scene: GaussianScene, motions: dict, radius: dict, data: dict, cfg
     def draw(mo, f):
         mu, qu = posed(scene.means, scene.quats, scene.part, mo, int(f))
         return _draw(mu, qu, scales, opac, scene, data["view"][f], data["Ks"][f], data["w"], data["h"], data["bg"], cfg,
-                     data["cull"])
+                     data["cull"], data.get("shade"), int(f))
 
     def track_loss(m, k, f):
         if k not in data["trk"]:

@@ -40,7 +40,8 @@ def _stage_files(out: Path) -> dict:
 
 def test_run_writes_every_stage_and_the_joint_matches_ground_truth(door_run):
     """Exit 0 with DONE, the DESIGN.md layout, and a door hinge within 3 deg / 3 cm of
-    the truth whose MJCF compiles; the check's replay IoU (>= 0.75 asked here) is recorded."""
+    the truth whose MJCF compiles, its labels at IoU >= 0.95 over the video; the check's
+    replay IoU (>= 0.75 asked here) is recorded."""
     import mujoco
 
     from video2sim.metrics import evaluate_scene
@@ -56,6 +57,7 @@ def test_run_writes_every_stage_and_the_joint_matches_ground_truth(door_run):
     ev = evaluate_scene(out / "analysis", cap)
     (door,) = ev["parts"]
     assert door["type_ok"] and door["ae_deg"] <= 3.0 and door["pe_cm"] <= 3.0, door
+    assert door["iou"] >= 0.95 and door["iou_video"] >= 0.95, door  # rendered labels, snapped: 0.971 / 0.973
     mujoco.MjModel.from_xml_path(str(out / "asset" / "model.xml"))
     chk = json.loads((out / "asset" / "sim_check.json").read_text())
     ious = [s["iou_mean"] for s in chk["replay"]["links"].values() if s["role"] == "part"]

@@ -248,3 +248,27 @@ def test_parts_too_small_to_render_keep_the_init_motion():
     keep_small_parts(init, res, min_px=64 * 4)
     assert res.parts[0].point[0] == 10 and res.parts[1].point[0] == 3
     assert res.stats["init_motion"] == [2]
+
+
+def test_analyze_passes_the_optimisation_options_through(monkeypatch, tmp_path):
+    """`video2sim analyze` hands --iterations, --seed and the ablation flags to the
+    optimisation's config overrides (the bench compares seeds to see the run-to-run spread)."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    import video2sim.optimise.pipeline as pipeline
+    from video2sim.cli import main
+
+    seen = {}
+
+    def fake(capture, out, preset_name, progress, init_cfg, **overrides):
+        seen.update(overrides, preset=preset_name)
+        return None, SimpleNamespace(parts=[])
+
+    monkeypatch.setattr(pipeline, "analyze_full", fake)
+    sample = Path(__file__).resolve().parents[1] / "samples" / "cabinet"
+    rc = main(["analyze", str(sample), "--out", str(tmp_path / "a"), "--iterations", "7", "--seed", "3",
+               "--no-motion-loss", "--quiet"])
+    assert rc == 0
+    assert seen["iterations"] == 7 and seen["seed"] == 3 and seen["use_motion"] is False and seen["use_rend"] is True
+    assert seen["preset"] == "fast"

@@ -17,6 +17,8 @@ def register(sub) -> None:
                    help="optimisation preset (default: fast on CPU, paper on CUDA)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the optimisation runs")
     p.add_argument("--iterations", type=int, help="override the preset's iteration count")
+    p.add_argument("--seed", type=int, help="the optimisation's random seed (frame-pair sampling; default 0): "
+                                            "bench several to see the run-to-run spread")
     p.add_argument("--no-axis-init", action="store_true", help="ablation: start every part from a default axis")
     p.add_argument("--no-rend-loss", action="store_true", help="ablation: drop the rendering loss")
     p.add_argument("--no-normal-loss", action="store_true", help="ablation: drop the normal loss")
@@ -85,6 +87,8 @@ def run(args) -> int:
             if args.iterations < 1:
                 raise UserError("--iterations must be at least 1")
             overrides["iterations"] = args.iterations
+        if args.seed is not None:
+            overrides["seed"] = args.seed
         name = args.preset or ("paper" if args.device == "cuda" else "fast")
         _, res = analyze_full(cap.root, Path(args.out), name, not args.quiet,
                               init_cfg, **overrides)

@@ -61,3 +61,17 @@ def test_bench_reports_a_failing_method(tmp_path, tiny_suite):
     # a failed scene counts as finding nothing, it does not vanish from the means
     assert len(res["scenes"]) == 2 and all(p["iou"] == 0.0 and not p["type_ok"] for s in res["scenes"] for p in s["parts"])
     assert "FAILED" in proc.stdout
+
+
+def test_run_method_measures_the_commands_peak_memory(tmp_path):
+    """run_method's peak resident memory is the command's own (its VmHWM, not the rusage that
+    counts this test process's memory at the fork): a command that fills 200 MiB and holds it
+    reports 200-260 MiB (the interpreter adds ~10-30), a bare interpreter under 60."""
+    from video2sim.bench import run_method
+
+    fill = f"{sys.executable} -c \"import time; b = b'x' * (200 * 2 ** 20); time.sleep(0.5); print(len(b))\""
+    rc, dt, log, peak = run_method(fill, tmp_path / "cap", tmp_path / "out")
+    assert rc == 0 and "209715200" in log and 200 <= peak <= 260, (rc, log, peak)
+    rc, _, _, small = run_method(f"{sys.executable} -c 'import time; time.sleep(0.5)'", tmp_path / "cap",
+                                 tmp_path / "out")
+    assert rc == 0 and small < 60, small

@@ -7,6 +7,7 @@ import json
 import shlex
 import shutil
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -51,19 +52,42 @@ def ensure_capture(spec: dict, root: Path) -> tuple[Path, float]:
     return out, time.perf_counter() - t0
 
 
-def run_method(template: str, capture: Path, out: Path) -> tuple[int, float, str]:
-    """Run the analysis command for one scene; returns (exit code, seconds, output tail)."""
+def _vm_hwm_mib(pid: int) -> float | None:
+    """Peak resident set (VmHWM) of a running process in MiB, or None once it has exited."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0  # kB
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def run_method(template: str, capture: Path, out: Path, poll_s: float = 0.1) -> tuple[int, float, str, float | None]:
+    """Run the analysis command for one scene; returns (exit code, seconds, output tail, the
+    command's peak resident memory in MiB or None where /proc cannot tell). The peak is the
+    command's own VmHWM, polled every ``poll_s`` while it runs (the rusage of a child counts
+    the parent's memory at the fork, here a Python process with torch loaded)."""
     if out.exists():
         shutil.rmtree(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [a.format(capture=str(capture), out=str(out)) for a in shlex.split(template)]
     t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-    except FileNotFoundError:
-        raise UserError(f"--method command {cmd[0]!r} not found: give a command on PATH") from None
-    dt = time.perf_counter() - t0
-    return proc.returncode, dt, (proc.stdout + proc.stderr)[-2000:]
+    peak = None
+    with tempfile.TemporaryFile("w+") as log:
+        try:
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
+        except FileNotFoundError:
+            raise UserError(f"--method command {cmd[0]!r} not found: give a command on PATH") from None
+        while proc.poll() is None:
+            hwm = _vm_hwm_mib(proc.pid)
+            if hwm is not None:
+                peak = hwm if peak is None else max(peak, hwm)
+            time.sleep(poll_s)
+        dt = time.perf_counter() - t0
+        log.seek(0)
+        tail = log.read()[-2000:]
+    return proc.returncode, dt, tail, peak
 
 
 def run_bench(specs: list[dict], out_root: Path, method: str | None, name: str = "method") -> dict:
@@ -77,14 +101,15 @@ def run_bench(specs: list[dict], out_root: Path, method: str | None, name: str =
         if method is None:
             continue
         pred = out_root / "runs" / name / spec["id"]
-        rc, dt, log = run_method(method, cap, pred)
+        rc, dt, log, peak_mib = run_method(method, cap, pred)
         if rc != 0:  # scored as finding nothing, and listed as a failure
             failures.append({"scene": spec["id"], "returncode": rc, "log_tail": log})
             tqdm.write(f"{spec['id']}: method failed (exit {rc}): {log.strip().splitlines()[-1] if log.strip() else ''}")
             res = evaluate_nothing(cap, scene=spec["id"])
         else:
             res = evaluate_scene(pred, cap, scene=spec["id"])
-        res.update(depth=spec["depth"], tags=spec.get("tags", []), method_s=dt, synth_s=ts, failed=rc != 0)
+        res.update(depth=spec["depth"], tags=spec.get("tags", []), method_s=dt, method_peak_mib=peak_mib, synth_s=ts,
+                   failed=rc != 0)
         scenes.append(res)
     return {"method": method, "name": name, "scenes": scenes, "failures": failures, "synth_s": synth_s}
 
@@ -103,7 +128,8 @@ def report(result: dict) -> str:
         ae = "-" if m["AE"] is None else f"{m['AE']:.3f}"
         pe = "-" if m["PE"] is None else f"{m['PE']:.3f}"
         lines.append(f"{s['scene']:<30} IOU {m['IOU']:.3f} TA {m['TA']:.2f} AE {ae:>7} PE {pe:>7} FP {m['FP']}"
-                     f"  analysis {s['method_s']:.1f} s" + ("  (FAILED)" if s.get("failed") else ""))
+                     f"  analysis {s['method_s']:.1f} s" + (f" {s['method_peak_mib']:.0f} MiB" if s.get("method_peak_mib") else "")
+                     + ("  (FAILED)" if s.get("failed") else ""))
     if scenes:
         for depth in ("exact", "sensor", "mono"):
             sub = [s for s in scenes if s["depth"] == depth]
@@ -114,6 +140,9 @@ def report(result: dict) -> str:
         lines.append(format_table(summarize(scenes, group_key="tags"), f"{result['name']} — by hard case (tag)"))
         t = [s["method_s"] for s in scenes]
         lines.append(f"\nanalysis time: mean {sum(t) / len(t):.1f} s, max {max(t):.1f} s per scene")
+        mem = [s["method_peak_mib"] for s in scenes if s.get("method_peak_mib")]
+        if mem:
+            lines.append(f"peak memory: max {max(mem):.0f} MiB per scene (the analysis command's resident set)")
     if result["failures"]:
         lines.append(f"FAILED on {len(result['failures'])} scenes: {', '.join(f['scene'] for f in result['failures'])}")
     return "\n".join(lines)

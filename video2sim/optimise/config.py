@@ -38,9 +38,9 @@ class OptimConfig:
     lambda_dssim: float = 0.2
     shading: bool = True  # per-part, per-frame colour gain (train.Shading; not in the paper: the paper preset
     # turns it off). For exposure changes and parts whose brightness changes as they turn: a door darkened to 0.6
-    # over 16 frames, AE 1.09 -> 0.91 deg (tests/test_optimise_shading.py). On the synthetic bench (no exposure
-    # change) no effect beyond the seed-to-seed spread: cupboard_sensor_s0 mean AE with / without, seeds 1 and 2:
-    # 1.20 / 1.20, 1.11 / 1.16 deg; fridge_sensor_s0 seed 1: 0.65 / 0.65
+    # over 16 frames, AE 1.06-1.17 -> 0.88-1.04 deg over thread counts (tests/test_optimise_shading.py). On the
+    # synthetic bench (no exposure change) no effect beyond the seed-to-seed spread: cupboard_sensor_s0 mean AE
+    # with / without, seeds 1 and 2: 1.20 / 1.20, 1.11 / 1.16 deg; fridge_sensor_s0 seed 1: 0.65 / 0.65
     lr_shading: float = 5e-3
     shading_prior: float = 1.0  # x sum of log_gain^2 (train.Shading.prior)
     use_rend: bool = True  # ablations (--no-rend-loss etc.)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from video2sim.depth_align import scale_shift
 from video2sim.errors import UserError, read_json
 from video2sim.geometry import gl_to_cv, intrinsic_matrix
 
@@ -71,8 +72,6 @@ class Capture:
                 f"{self.width}x{self.height}: resample depth to the image size"
             )
         if self.depth_fix is not None:
-            from video2sim.depth_align import scale_shift
-
             d = scale_shift(d, *self.depth_fix[i])
         return d
 

@@ -84,14 +84,14 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     groups = [{"params": [p["means"]], "lr": cfg.lr_means * extent}, {"params": [p["quats"]], "lr": cfg.lr_quats},
               {"params": [p["scales"]], "lr": cfg.lr_scales}, {"params": [p["opacity"]], "lr": cfg.lr_opacity},
               {"params": [p["colors"]], "lr": cfg.lr_colors}]
+    shade = Shading(len(parts) + 1, n, dev) if cfg.shading else None  # per-part, per-frame colour gain
+    if shade is not None:  # appearance: it settles with the Gaussians while the motions are held
+        groups += [{"params": [shade.log_gain], "lr": cfg.lr_shading}]
     n_scene_groups = len(groups)  # the motion groups follow
     for m in motions.values():
         groups += [{"params": [m.direction], "lr": cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
                    {"params": [m.dphi], "lr": cfg.lr_dphi if cfg.joint_param == "increments" else cfg.lr_phi},
                    {"params": [m.dalpha], "lr": cfg.lr_dalpha if cfg.joint_param == "increments" else cfg.lr_alpha}]
-    shade = Shading(len(parts) + 1, n, dev) if cfg.shading else None  # per-part, per-frame colour gain
-    if shade is not None:
-        groups += [{"params": [shade.log_gain], "lr": cfg.lr_shading}]
     opt = torch.optim.Adam(groups, eps=1e-15)
     base_lr = [g["lr"] for g in opt.param_groups]
     gamma = cfg.lr_final_frac ** (1.0 / max(1, cfg.iterations))
@@ -160,8 +160,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             g["lr"] = 0.0 if frozen and i >= n_scene_groups else lr0 * gamma ** (it + 1)
         for k, m in motions.items():
             m.project_point(_t(centre[k], dev))
-        if frozen and shade is not None:  # the shading is appearance: it settles with the Gaussians
-            opt.param_groups[-1]["lr"] = cfg.lr_shading * gamma ** (it + 1)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             rec = {"iter": it, "rend": float(l_r.detach()), "normal": float(l_n.detach()), "motion": float(l_m.detach()),
                    "total": float(loss.detach())}

@@ -52,6 +52,23 @@ def test_init_finds_drawers_that_open_one_after_another(synth_capture, tmp_path)
     assert res["false_positives"] <= 1
 
 
+def test_lift_chair_rise_under_mono_depth_is_typed_by_depth(synth_capture, tmp_path):
+    """Lift chair (the seat turns and rises, helical), 60 frames 192x144, mono-like depth. The
+    forward tracks die after ~0.9 rad, when the seat has risen ~3 cm of its 7 cm: their R fit
+    is within the model-selection margin of RT, and the track rule alone typed the seat R
+    (AE 13.6 deg). initialise._type_by_depth completes both motions against depth over the
+    whole video, and RT wins. Measured: RT, AE 2.0 deg, PE 1.4 cm, frame-0 IoU 0.89."""
+    cap = synth_capture("liftchair", frames=60, width=192, height=144, depth="mono", seed=3)
+    proc = _analyze(cap, tmp_path / "pred")
+    assert proc.returncode == 0, proc.stderr
+    res = evaluate_scene(tmp_path / "pred", cap)
+    seat = res["parts"][0]
+    assert seat["pred_type"] == "RT", seat
+    assert seat["ae_deg"] <= 4.0 and seat["pe_cm"] <= 3.0 and seat["iou"] >= 0.8, seat
+    part = json.loads((tmp_path / "pred" / "analysis.json").read_text())["parts"][seat["pred_id"] - 1]
+    assert max(part["translation"]) >= 0.05  # true rise 7 cm
+
+
 def test_static_video_is_a_clear_error(synth_capture, tmp_path):
     """Every frame the same (nothing moves): one line that says no moving part was found."""
     src = synth_capture("cabinet", frames=6, width=96, height=72, depth="sensor")

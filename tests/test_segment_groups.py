@@ -50,3 +50,31 @@ def test_drawers_that_end_level_are_told_apart_by_their_timing():
         assert counts.max() >= 0.97 * len(g.tracks)  # pure
         assert counts.max() >= 0.9 * 300  # and whole
     assert {int(np.bincount(lab[g.tracks]).argmax()) for g in big} == {0, 1}
+
+
+def test_a_drawer_opened_while_its_neighbour_is_shut_is_not_merged_into_it():
+    """Two stacked drawers, touching, with track noise like the mono bench's (8 mm per axis): the
+    lower slides 26 cm out in frames 16-24, the upper 29 cm in frames 28-40. Late in the
+    video, where both are out, either motion explains the other's tracks; only frames 16-28
+    (the lower out, the upper shut) tell them apart, and there the upper's motion does not
+    move the lower's tracks at all. They must come out as two groups (before the tracks' own
+    displacement counted in segment._residual_q they came out as one group of 239 + 238 tracks, as
+    the mono bench's drawers 1 and 3 did)."""
+    rng = np.random.default_rng(5)
+    n_frames = 60
+    t = np.arange(n_frames)
+
+    def ramp(a, b, s):
+        return s * np.clip((t - a) / (b - a), 0.0, 1.0)
+
+    parts = [(_slab(rng, [0.0, 1.6, 0.2], 250, (0.35, 0.2)), ramp(16, 24, 0.26)),
+             (_slab(rng, [0.0, 1.6, 0.4], 250, (0.35, 0.2)), ramp(28, 40, 0.29)),
+             (_slab(rng, [0.7, 1.8, 0.3], 200), np.zeros(n_frames))]
+    tr, lab = _tracks(parts, 0.008, rng)
+    z0 = np.full(len(lab), 1.6)
+    groups = group_rigid(tr, lab < 2, z0, SegConfig())
+    mixed = [np.bincount(lab[g.tracks], minlength=3).tolist() for g in groups]
+    for g in groups:
+        counts = np.bincount(lab[g.tracks], minlength=3)
+        assert counts.max() >= 0.9 * len(g.tracks), mixed  # no group holds both drawers
+    assert {int(np.bincount(lab[g.tracks]).argmax()) for g in groups if len(g.tracks) >= 100} == {0, 1}, mixed

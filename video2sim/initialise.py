@@ -37,6 +37,15 @@ class AxisConfig:
     # joint values against depth), the 60-frame one 0.026 above; a door's reversed copy loses 0.04 and 0.18
     join_min_gain: float = -0.01
     refine_joints: bool = True  # R / RT: refine the axis and the joint values together against depth (icp.refine_screw_joints)
+    # with depth, a part the tracks leave ambiguous (the RT fit passes the paper's rule, the simpler types' residuals
+    # are between depth_decides_ratio and occam_ratio x RT's) takes the type whose completed motion agrees best with
+    # every frame's depth; RT must beat the best simpler one by rt_min_gain (_depth_score per point and frame).
+    # Measured: a mono lift chair's seat (R / RT residual 1.25; 3 cm rise over its 35 tracked frames, 7.4 cm over the
+    # video) gains 0.15 with RT; sensor fridge doors' spurious slides (1.31, 1.47) 0.02 or less. Below 1.15 the tracks
+    # show no slide and depth is not asked: an RT motion fitted to depth on a fragment of a sensor lift chair's seat
+    # (1.04, its tracks dead after 0.6 rad) gained 0.5 and survived as a false part
+    depth_decides_ratio: float = 1.15
+    rt_min_gain: float = 0.05
 
 
 @dataclass
@@ -134,9 +143,25 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
         res = {k: _track_residual(tr, idx, d, q, phi_d if k != "T" else {t: 0.0 for t in phi_d},
                                   alpha_d if k != "R" else {t: 0.0 for t in alpha_d}) for k in ("R", "T", "RT")}
         simple = [k for k in ("R", "T") if res[k] <= cfg.occam_ratio * res["RT"]]
+        if simple and clouds is not None and all(res[k] >= cfg.depth_decides_ratio * res["RT"] for k in simple):
+            return _type_by_depth(simple, d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, seed)
         if simple:
             mt = min(simple, key=res.get)
     return _complete_motion(mt, d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, rng)
+
+
+def _type_by_depth(simple: list[str], d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, radius: float, n: int,
+                   cfg: AxisConfig, clouds, K, c2w, seed: int) -> PartMotion:
+    """A part whose tracks fit RT, but R or T (``simple``) nearly as well: each type's motion is
+    completed against depth, and the one that agrees best with every frame's depth at the
+    part's frame-0 points X0 [G, 3] is kept; RT must beat the best simpler type by
+    cfg.rt_min_gain. The tracks die early on a turning part (a lift chair's seat rises 3 cm
+    while they live, 7 cm by the end); depth sees the whole video."""
+    motions = {k: _complete_motion(k, d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, np.random.default_rng(seed))
+               for k in simple + ["RT"]}
+    score = {k: _depth_score_at(X0, m, clouds, K, c2w) for k, m in motions.items()}
+    best = max(simple, key=score.get)
+    return motions["RT"] if score["RT"] > score[best] + cfg.rt_min_gain else motions[best]
 
 
 def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, radius: float, n: int,

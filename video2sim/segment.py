@@ -219,21 +219,27 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
 
 def _residual_q(tr: Tracks, T: dict, tracks: np.ndarray, thr: np.ndarray) -> float:
     """80th percentile of the residuals (in units of thr) of tracks [G] under the per-frame
-    transforms T {t: [4, 4]}, over the frames where T is known and moves the tracks (inf when
-    fewer than 10 such residuals)."""
+    transforms T {t: [4, 4]}, over the frames where T is known and moves the tracks or the
+    tracks moved by more than 3 thr; inf when fewer than 10 residuals come from frames where T moves them. The
+    tracks' own displacement counts as well: a drawer that opens while the hypothesis' drawer
+    is still shut is evidence against it (without it, two stacked drawers opened one after the
+    other were merged on the mono bench)."""
     X0 = tr.xyz[tracks, 0]
-    res = []
+    res, n_moved = [], 0
     for t, Tt in T.items():
         if t == 0:
             continue
         ok = np.isfinite(tr.xyz[tracks, t, 0])
         if ok.sum() < 3:
             continue
-        moved = np.linalg.norm(apply(Tt, X0[ok]) - X0[ok], axis=1) > thr[tracks[ok]]
-        r = np.linalg.norm(apply(Tt, X0[ok]) - tr.xyz[tracks[ok], t], axis=1) / thr[tracks[ok]]
-        res.append(r[moved])
+        pred = apply(Tt, X0[ok])
+        moved = np.linalg.norm(pred - X0[ok], axis=1) > thr[tracks[ok]]
+        went = np.linalg.norm(tr.xyz[tracks[ok], t] - X0[ok], axis=1) > 3.0 * thr[tracks[ok]]  # clear of depth noise
+        r = np.linalg.norm(pred - tr.xyz[tracks[ok], t], axis=1) / thr[tracks[ok]]
+        res.append(r[moved | went])
+        n_moved += int(moved.sum())
     res = np.concatenate(res) if res else np.array([])
-    return float(np.quantile(res, 0.8)) if res.size >= 10 else np.inf
+    return float(np.quantile(res, 0.8)) if n_moved >= 10 else np.inf
 
 
 def _explains(tr: Tracks, a: Group, b: Group, thr: np.ndarray, factor: float = 1.5) -> bool:

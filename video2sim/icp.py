@@ -58,20 +58,21 @@ def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
 
 
 def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
-                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03):
+                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03, fix_direction: bool = False):
     """Refine one screw axis, joint values phi / alpha [N] held fixed, against every frame's
     depth where the part has moved (point-to-plane, projective association, Huber weights;
     Gauss-Newton steps on 2 direction + 2 position parameters, direction only for T).
-    src [P, 3] / src_n [P, 3]: the part at frame 0. Returns (direction [3], point [3])."""
+    src [P, 3] / src_n [P, 3]: the part at frame 0. With ``fix_direction``, only the axis'
+    position moves (R / RT). Returns (direction [3], point [3])."""
     d, q, _, _, _, _ = refine_screw_joints(src, src_n, direction, point, kind, phi, alpha, clouds, K, c2w, rounds=rounds,
-                                        max_dist=max_dist, free_joints=False)
+                                        max_dist=max_dist, free_joints=False, fix_direction=fix_direction)
     return d, q
 
 
 def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
                         alpha: np.ndarray, clouds, K, c2w, rounds: int = 30, max_dist: float = 0.03,
                         free_joints: bool = True, huber: float = 0.005, huber_start: float = 0.02,
-                        min_assoc: int = 30, tol: float = 1e-4):
+                        min_assoc: int = 30, tol: float = 1e-4, fix_direction: bool = False):
     """Refine one screw axis and, with ``free_joints``, the joint values phi / alpha [N] of the
     frames where the part has moved, together against those frames' depth (point-to-plane,
     projective association re-made each round, Huber weights shrinking from huber_start to
@@ -82,7 +83,8 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
     the fitted axis by degrees and over-rotates the frames measured along it, and refining the
     axis with those joint values held keeps both. src [P, 3] / src_n [P, 3]: the part at
     frame 0. Returns (direction [3], point [3], phi [N], alpha [N], frames [list]: those whose
-    depth took part (at least min_assoc points associated))."""
+    depth took part (at least min_assoc points associated)). With ``fix_direction`` (R / RT), the
+    direction is held and only the position (and the joint values) move."""
     d = np.asarray(direction, float) / np.linalg.norm(direction)
     q = np.asarray(point, float).copy()
     phi, alpha = np.asarray(phi, float).copy(), np.asarray(alpha, float).copy()
@@ -136,6 +138,8 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
             blocks.append(J)
             rs.append(r)
         J, r = np.concatenate(blocks), np.concatenate(rs)
+        if fix_direction and use_phi:
+            J[:, :2] = 0.0  # the solves below then leave the direction's two parameters at 0
         w = 1.0 / np.maximum(1.0, np.abs(r) / hub)
         Jw = J * w[:, None]
         H = Jw.T @ Jw

@@ -116,6 +116,13 @@ class OptimConfig:
     refit_turned: bool = True  # chain their angles over the labelled depth points (sample cabinet door, fast:
     # per-frame angle error 2.80 -> 1.06 deg; fridge_sensor_s0 door_l 6.73 -> 4.67, freezer 2.73 -> 2.87)
     turned_min_share: float = 0.5  # a frame with less of the part's frame-0 surface facing its camera
+    # after it, each R / RT part's axis position and joint values re-fitted to the depth with its direction held
+    # (optimise/polish.py; not in the paper), kept where the depth agreement (sigma-weighted) does not drop. Sensor
+    # bench, 10 hinges of 6 scenes: mean PE 0.84 -> 0.50 cm (door 1.16 -> 0.11, fridge door_l 1.66 -> 0.25); a
+    # mono door's re-fit (0.45 -> 2.1 cm) lost agreement and was refused
+    polish_axes: bool = True
+    polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
+    polish_min_gain: float = 0.0
     snap_labels: bool = True  # the rendered label maps' borders re-cut along the image's edges (boundaries.py), as
     # `analyze --init-only` does its own; the optimisation itself starts from unsnapped labels (pipeline.analyze_full)
     # runtime
@@ -132,7 +139,7 @@ def preset(name: str, **overrides) -> OptimConfig:
     """``paper``: the paper's iterations and thresholds at full resolution. ``fast``: fewer
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
-        cfg = OptimConfig(sh_degree=3, shading=False)
+        cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

@@ -19,12 +19,17 @@ from video2sim.optimise.train import OptimResult, optimise
 
 def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> OptimResult:
     """Refine an InitResult (parts, labels = segmentation, tracks) on a Capture; then the
-    frames where a hinged part shows only its other side (optimise/turned.py)."""
+    frames where a hinged part shows only its other side (optimise/turned.py), and the
+    turning parts' axis positions against depth (optimise/polish.py)."""
     frames = load_frames(cap, init_res.labels, cfg.downscale)
     res = optimise(frames, init_res.parts, init_res.tracks, cfg, progress)
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
     keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
+    if cfg.polish_axes:
+        from video2sim.optimise.polish import polish_axes
+
+        res.stats["polished"] = polish_axes(cap, init_res.labels, res, cfg.polish_min_gain, cfg.polish_sigma)
     return res
 
 

@@ -1,0 +1,55 @@
+"""After the optimisation: each turning part's axis position and joint values re-fitted to the
+observed depth, its axis direction held (not in the paper).
+
+The photometric losses pin a hinge's direction well but leave its surface, and with it the
+axis line, free to slide along the viewing rays: the optimised Gaussians of the sensor bench's
+parts sit 1-2 cm behind the depth they started on (laptop lid median +1.8 cm), and the axis
+lines came out 0.5-2 cm from the truth where the initialisation's, fitted to depth, were
+0.03-0.9 cm off. Here the part's dense label points (the frame where its label is largest,
+carried to frame 0 by the optimised motion) are registered to every frame's depth
+(icp.refine_screw_joints, point-to-plane) with the optimised direction fixed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: float, min_points: int = 100) -> dict:
+    """Re-fit the axis point and joint values of every retained R / RT part of the optimiser's
+    result ``res`` (in place) to the capture's depth, direction held. ``labels``: the init label
+    maps [H, W] (input part ids, res.kept maps to them). A part takes the re-fit only if its
+    depth agreement (initialise._depth_score with ``sigma``, per point and frame) gains at least
+    ``min_gain``. Parts that kept the init's motion (res.stats["init_motion"]) are left alone.
+    Returns {part id: {"shift_cm", "score_before", "score_after", "kept"}}."""
+    from video2sim.icp import frame_cloud, refine_screw_joints
+    from video2sim.initialise import PartMotion, _depth_score, mask_points
+    from video2sim.screw import apply
+
+    c2w = cap.c2w_cv
+    clouds = None
+    out = {}
+    for k, (pm, old) in enumerate(zip(res.parts, res.kept), start=1):
+        if pm.motion_type not in ("R", "RT") or k in res.stats.get("init_motion", []):
+            continue
+        t = int(np.argmax([(lab == old).sum() for lab in labels]))
+        if clouds is None:
+            clouds = [frame_cloud(cap.depth(i), cap.K, c2w[i]) for i in range(cap.num_frames)]
+        src, src_n = mask_points(clouds[t], c2w[t], labels[t] == old)
+        if len(src) < min_points:
+            continue
+        back = np.linalg.inv(pm.transforms()[t])  # the label's points where the motion puts them at frame 0
+        src, src_n = apply(back, src), src_n @ back[:3, :3].T  # [P, 3], [P, 3]
+        d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, pm.direction, pm.point, pm.motion_type, pm.phi,
+                                                     pm.alpha, clouds, cap.K, c2w, fix_direction=True)
+        new = PartMotion(pm.motion_type, pm.direction, q, phi, alpha, pm.pitch, pm.radius)
+        if pm.pitch is not None:
+            new.pitch = float(phi @ alpha / (phi @ phi))
+        before = _depth_score(src, src_n, pm.transforms(), clouds, cap.K, c2w, sigma)
+        after = _depth_score(src, src_n, new.transforms(), clouds, cap.K, c2w, sigma)
+        dq = q - pm.point
+        shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction))
+        kept = after >= before + min_gain
+        if kept:
+            res.parts[k - 1] = new
+        out[str(k)] = {"shift_cm": 100 * shift, "score_before": before, "score_after": after, "kept": bool(kept)}
+    return out

@@ -29,7 +29,8 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     if cfg.polish_axes:
         from video2sim.optimise.polish import polish_axes
 
-        res.stats["polished"] = polish_axes(cap, init_res.labels, res, cfg.polish_min_gain, cfg.polish_sigma)
+        res.stats["polished"] = polish_axes(cap, init_res.labels, res, cfg.polish_min_gain, cfg.polish_sigma,
+                                            cfg.turned_min_share)
     return res
 
 
@@ -109,7 +110,7 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
 
             cap = as_analysed(load_transforms(capture), init_res)
             init_labels = labels
-            labels, _ = capture_labels(cap, res.scene, res.parts, labels)
+            labels, _ = capture_labels(cap, res.scene, res.trained_parts or res.parts, labels)  # (polish.py)
             for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
                 labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]
             if cfg.snap_labels:
@@ -135,6 +136,9 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                                             "retained parts renumbered",
                             "checkpoint": "gaussians.npz", "config": asdict(cfg)},
                "timing": {**init_res.timing, **res.timing, **timing}}
+        if res.trained_parts:  # the checkpoint's Gaussians sit right under these, not under re-fitted axes (polish.py)
+            doc["optimise"]["checkpoint_parts"] = [pm.as_json(k, int((labels[0] == k).sum()))
+                                                   for k, pm in enumerate(res.trained_parts, start=1)]
         if getattr(init_res, "preprocess", None):
             doc["preprocess"] = init_res.preprocess
         if getattr(init_res, "poses", None):

@@ -14,15 +14,22 @@ from __future__ import annotations
 import numpy as np
 
 
-def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: float, min_points: int = 100) -> dict:
+def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: float, min_share: float = 0.5,
+                min_points: int = 100) -> dict:
     """Re-fit the axis point and joint values of every retained R / RT part of the optimiser's
     result ``res`` (in place) to the capture's depth, direction held. ``labels``: the init label
     maps [H, W] (input part ids, res.kept maps to them). A part takes the re-fit only if its
     depth agreement (initialise._depth_score with ``sigma``, per point and frame) gains at least
-    ``min_gain``. Parts that kept the init's motion (res.stats["init_motion"]) are left alone.
+    ``min_gain``. Only the frames where at least ``min_share`` of those points face the camera
+    take part (optimise/turned.py's rule): fitted to the inner face that a door turned past
+    ~80 deg shows, the front face's points pulled the shipped sample's hinge 2 cm off by the
+    board's thickness. Parts that kept the init's motion (res.stats["init_motion"]) are left alone.
+    The motions replaced are kept in res.trained_parts: the Gaussians were trained under them,
+    and render the label maps right only under them.
     Returns {part id: {"shift_cm", "score_before", "score_after", "kept"}}."""
     from video2sim.icp import frame_cloud, refine_screw_joints
     from video2sim.initialise import PartMotion, _depth_score, mask_points
+    from video2sim.optimise.turned import facing_share
     from video2sim.screw import apply
 
     c2w = cap.c2w_cv
@@ -39,17 +46,22 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
             continue
         back = np.linalg.inv(pm.transforms()[t])  # the label's points where the motion puts them at frame 0
         src, src_n = apply(back, src), src_n @ back[:3, :3].T  # [P, 3], [P, 3]
+        # frames where that face is turned away show the part's other face, a board's thickness off: no say there
+        facing = facing_share(src, src_n, pm, c2w) >= min_share  # [N]
+        seen = [c if f else (c[0], c[1], np.zeros_like(c[2])) for c, f in zip(clouds, facing)]
         d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, pm.direction, pm.point, pm.motion_type, pm.phi,
-                                                     pm.alpha, clouds, cap.K, c2w, fix_direction=True)
+                                                     pm.alpha, seen, cap.K, c2w, fix_direction=True)
         new = PartMotion(pm.motion_type, pm.direction, q, phi, alpha, pm.pitch, pm.radius)
         if pm.pitch is not None:
             new.pitch = float(phi @ alpha / (phi @ phi))
-        before = _depth_score(src, src_n, pm.transforms(), clouds, cap.K, c2w, sigma)
-        after = _depth_score(src, src_n, new.transforms(), clouds, cap.K, c2w, sigma)
+        before = _depth_score(src, src_n, pm.transforms(), seen, cap.K, c2w, sigma)
+        after = _depth_score(src, src_n, new.transforms(), seen, cap.K, c2w, sigma)
         dq = q - pm.point
         shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction))
         kept = after >= before + min_gain
         if kept:
+            if getattr(res, "trained_parts", None) is None:
+                res.trained_parts = list(res.parts)
             res.parts[k - 1] = new
         out[str(k)] = {"shift_cm": 100 * shift, "score_before": before, "score_after": after, "kept": bool(kept)}
     return out

@@ -31,6 +31,9 @@ class OptimResult:
     timing: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
     shading: "Shading | None" = None  # the learnt per-part, per-frame colour change (OptimConfig.shading)
+    # the motions the Gaussians were trained with, where a later stage re-fitted parts (optimise/polish.py):
+    # the label maps are rendered with these, since the Gaussians only sit right under their own motion
+    trained_parts: list[PartMotion] | None = None
 
 
 def _t(a, device):

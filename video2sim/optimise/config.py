@@ -117,9 +117,10 @@ class OptimConfig:
     # per-frame angle error 2.80 -> 1.06 deg; fridge_sensor_s0 door_l 6.73 -> 4.67, freezer 2.73 -> 2.87)
     turned_min_share: float = 0.5  # a frame with less of the part's frame-0 surface facing its camera
     # after it, each R / RT part's axis position and joint values re-fitted to the depth with its direction held
-    # (optimise/polish.py; not in the paper), kept where the depth agreement (sigma-weighted) does not drop. Sensor
-    # bench, 10 hinges of 6 scenes: mean PE 0.84 -> 0.50 cm (door 1.16 -> 0.11, fridge door_l 1.66 -> 0.25); a
-    # mono door's re-fit (0.45 -> 2.1 cm) lost agreement and was refused
+    # (optimise/polish.py; not in the paper), kept where the depth agreement (sigma-weighted) does not drop, fitted
+    # only in the frames where the part faces the camera. Sensor bench, mean PE of its 12 R / RT parts 0.77 ->
+    # 0.23 cm (door 1.18 -> 0.12, fridge door_l 1.53 -> 0.20; the init's 0.41), mean AE unchanged (0.82 -> 0.80);
+    # a mono door's re-fit (0.45 -> 2.1 cm) lost agreement and was refused
     polish_axes: bool = True
     polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
     polish_min_gain: float = 0.0

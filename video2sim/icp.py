@@ -58,14 +58,13 @@ def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
 
 
 def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
-                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03, fix_direction: bool = False):
+                 alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03):
     """Refine one screw axis, joint values phi / alpha [N] held fixed, against every frame's
     depth where the part has moved (point-to-plane, projective association, Huber weights;
     Gauss-Newton steps on 2 direction + 2 position parameters, direction only for T).
-    src [P, 3] / src_n [P, 3]: the part at frame 0. With ``fix_direction``, only the axis'
-    position moves (R / RT). Returns (direction [3], point [3])."""
+    src [P, 3] / src_n [P, 3]: the part at frame 0. Returns (direction [3], point [3])."""
     d, q, _, _, _, _ = refine_screw_joints(src, src_n, direction, point, kind, phi, alpha, clouds, K, c2w, rounds=rounds,
-                                        max_dist=max_dist, free_joints=False, fix_direction=fix_direction)
+                                        max_dist=max_dist, free_joints=False)
     return d, q
 
 

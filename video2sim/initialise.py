@@ -159,7 +159,7 @@ def _type_by_depth(simple: list[str], d, q, phi_d: dict, alpha_d: dict, X0: np.n
     while they live, 7 cm by the end); depth sees the whole video."""
     motions = {k: _complete_motion(k, d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, np.random.default_rng(seed))
                for k in simple + ["RT"]}
-    score = {k: _depth_score_at(X0, m, clouds, K, c2w) for k, m in motions.items()}
+    score = dict(zip(motions, _depth_scores_at(X0, list(motions.values()), clouds, K, c2w)))
     best = max(simple, key=score.get)
     return motions["RT"] if score["RT"] > score[best] + cfg.rt_min_gain else motions[best]
 
@@ -444,19 +444,20 @@ def _join_passes(g: Found, f: Found, n: int, cfg: AxisConfig, clouds, K, c2w) ->
         return g
     pm = _complete_motion(mt, d, q, phi_d, alpha_d, X0, g.motion.radius, n, cfg, clouds, K, c2w,
                           np.random.default_rng(0))
-    if _depth_score_at(g.X0, pm, clouds, K, c2w) <= _depth_score_at(g.X0, g.motion, clouds, K, c2w) + cfg.join_min_gain:
+    joined, alone = _depth_scores_at(g.X0, [pm, g.motion], clouds, K, c2w)
+    if joined <= alone + cfg.join_min_gain:
         return g  # the chained transforms carry the reversed tracks' slips (a door's): depth has the last word
     return Found(pm, g.ref, g.uv_ref, g.X0, g.Xt, T0)
 
 
-def _depth_score_at(X0: np.ndarray, motion: PartMotion, clouds, K, c2w, max_pts: int = 1000) -> float:
-    """_depth_score of a motion at a part's frame-0 points X0 [G, 3] (NaN rows skipped; at most
-    max_pts, a fixed random subset)."""
+def _depth_scores_at(X0: np.ndarray, motions: list, clouds, K, c2w, max_pts: int = 1000) -> list[float]:
+    """_depth_score of each motion at a part's frame-0 points X0 [G, 3] (NaN rows skipped; at
+    most max_pts, a fixed random subset, and their normals, drawn once for all the motions)."""
     src = X0[np.isfinite(X0).all(1)]
     if len(src) > max_pts:
         src = src[np.random.default_rng(0).choice(len(src), max_pts, replace=False)]
     src_n = _normals_at(clouds[0], K, c2w[0], src)
-    return _depth_score(src, src_n, motion.transforms(), clouds, K, c2w)
+    return [_depth_score(src, src_n, m.transforms(), clouds, K, c2w) for m in motions]
 
 
 def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> int:
@@ -465,7 +466,7 @@ def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int =
     ok = [i for i, m in enumerate(motions) if m.motion_type is not None]
     if len(ok) < 2:
         return ok[0] if ok else 0
-    scores = [_depth_score_at(X0, motions[i], clouds, K, c2w, max_pts) for i in ok]
+    scores = _depth_scores_at(X0, [motions[i] for i in ok], clouds, K, c2w, max_pts)
     return ok[int(np.argmax(scores))]
 
 

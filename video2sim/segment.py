@@ -220,10 +220,10 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
 def _residual_q(tr: Tracks, T: dict, tracks: np.ndarray, thr: np.ndarray) -> float:
     """80th percentile of the residuals (in units of thr) of tracks [G] under the per-frame
     transforms T {t: [4, 4]}, over the frames where T is known and moves the tracks or the
-    tracks moved by more than 3 thr; inf when fewer than 10 residuals come from frames where T moves them. The
-    tracks' own displacement counts as well: a drawer that opens while the hypothesis' drawer
-    is still shut is evidence against it (without it, two stacked drawers opened one after the
-    other were merged on the mono bench)."""
+    tracks moved by more than 3 thr; inf when fewer than 10 residuals come from frames where
+    T moves them. The tracks' own displacement counts as well: a drawer that opens while the
+    hypothesis' drawer is still shut is evidence against it (without it, two stacked drawers
+    opened one after the other were merged on the mono bench)."""
     X0 = tr.xyz[tracks, 0]
     res, n_moved = [], 0
     for t, Tt in T.items():

@@ -51,9 +51,8 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
         seen = [c if f else (c[0], c[1], np.zeros_like(c[2])) for c, f in zip(clouds, facing)]
         d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, pm.direction, pm.point, pm.motion_type, pm.phi,
                                                      pm.alpha, seen, cap.K, c2w, fix_direction=True)
-        new = PartMotion(pm.motion_type, pm.direction, q, phi, alpha, pm.pitch, pm.radius)
-        if pm.pitch is not None:
-            new.pitch = float(phi @ alpha / (phi @ phi))
+        pitch = None if pm.pitch is None else float(phi @ alpha / (phi @ phi))  # helical: refitted to the new joints
+        new = PartMotion(pm.motion_type, pm.direction, q, phi, alpha, pitch, pm.radius)
         before = _depth_score(src, src_n, pm.transforms(), seen, cap.K, c2w, sigma)
         after = _depth_score(src, src_n, new.transforms(), seen, cap.K, c2w, sigma)
         dq = q - pm.point

@@ -272,3 +272,19 @@ def test_analyze_passes_the_optimisation_options_through(monkeypatch, tmp_path):
     assert rc == 0
     assert seen["iterations"] == 7 and seen["seed"] == 3 and seen["use_motion"] is False and seen["use_rend"] is True
     assert seen["preset"] == "fast"
+
+
+def test_a_held_slide_keeps_its_direction(synth_capture):
+    """hold_direction (a slide the init fitted to its tracks' pixels, slide_fit.py): the drawer's
+    direction, 3 deg off, comes out as it went in (to 1e-6) while the door's axis is optimised
+    (moves by more than 0.01 deg), and the drawer's slide values are still fitted."""
+    cap = load_transforms(synth_capture("cabinet", **TINY))
+    parts, labels, tracks, gt = gt_state(cap, 3.0, 0.02, seed=1)
+    alpha_in = parts[1].alpha.copy()
+    cfg = preset("fast", downscale=2, iterations=200, iter_judge=100, motion_freeze_frac=0.0)  # drawer explains 0.24
+    res = optimise(load_frames(cap, labels, 2), parts, tracks, cfg, progress=False, hold_direction=frozenset({2}))
+    assert res.kept == [1, 2] and [pm.motion_type for pm in res.parts] == ["R", "T"]
+    unit = [np.asarray(pm.direction) / np.linalg.norm(pm.direction) for pm in parts]
+    assert np.allclose(res.parts[1].direction, unit[1], atol=1e-6)
+    assert axis_angle_deg(res.parts[0].direction, unit[0]) > 0.01
+    assert np.abs(res.parts[1].alpha - alpha_in).max() > 1e-4

@@ -31,6 +31,7 @@ from video2sim.segment import (
     prune_parts,
     texture_image,
 )
+from video2sim.slide_fit import SlideFitConfig, fit_slide
 from video2sim.small_parts import SmallPartConfig, find_small_parts
 
 
@@ -41,6 +42,7 @@ class InitConfig:
     seg: SegConfig = field(default_factory=SegConfig)
     axis: AxisConfig = field(default_factory=AxisConfig)
     small: SmallPartConfig = field(default_factory=SmallPartConfig)  # the small-part path (video2sim/small_parts.py)
+    slide: SlideFitConfig = field(default_factory=SlideFitConfig)  # T directions from the tracks' pixels (slide_fit.py)
     flow_model: str | None = None
     # camera poses (video2sim/poses.py): estimated when the capture has none or when asked; then
     # pose_rounds - 1 re-estimations with the found moving parts (dilated) masked out, each
@@ -110,11 +112,31 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
     lab0 = grow_labels(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
     labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress), images)
+    # after the labels: they test each frame's depth, and the slides fitted to the pixels no longer agree with
+    # monocular depth there (drawer_mono_s1 with the labels from them: 2 of 5 drawers lost, IoU 0.87 -> 0.29)
+    slides, spread = _fit_slides(found, motions, depths, cap.K, c2w, cfg.slide)
     t_seg = time.perf_counter()
     track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
               "total_s": t_seg - t0}
-    return InitResult(motions, labels, timing, track_out, {"depth_alignment": align}, np.asarray(c2w))
+    pre = {"depth_alignment": align, "depth_spread": spread, "slide_fit": slides}
+    return InitResult(motions, labels, timing, track_out, pre, np.asarray(c2w))
+
+
+def _fit_slides(found, motions: list, depths, K, c2w, cfg: SlideFitConfig) -> tuple[dict, float]:
+    """Under depth that disagrees with itself across views (depth_align.depth_spread >=
+    cfg.min_spread: monocular-like) each T part's direction and slide values re-fitted to
+    its tracks' pixels (slide_fit.py), in ``motions`` in place. Returns ({part id: fit
+    info}, the spread)."""
+    from video2sim.depth_align import depth_spread
+
+    spread = depth_spread(depths, K, c2w)
+    out = {}
+    if spread >= cfg.min_spread:
+        for k, (f, pm) in enumerate(zip(found, motions), start=1):
+            if pm.motion_type == "T":
+                motions[k - 1], out[str(k)] = fit_slide(pm, f.Xt, K, c2w, cfg)
+    return out, spread
 
 
 def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult:

@@ -129,3 +129,21 @@ def align_if_drifting(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, 
     if ok:  # what every later stage applies to the capture's depth (Capture.depth_fix)
         info["scale_shift"] = params.tolist()
     return (aligned if ok else depths), info
+
+
+def depth_spread(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, step: int = 6) -> float:
+    """How far the depth of one frame disagrees with another's through the poses: the median
+    over frame pairs (i, i + N/3, i every ``step`` frames) of the robust spread (1.4826 MAD) of
+    their relative disparity difference. Moving parts and occlusions fall out as outliers.
+    Measured on the bench: sensor depth 0.004-0.006, monocular-like 0.016-0.036 (its smooth
+    distortion drifts over the video)."""
+    n = len(depths)
+    gap = max(1, n // 3)
+    spreads = []
+    for i in range(0, max(1, n - gap), step):
+        obs, ref = _pairs(depths[i], K, c2w[i], depths[i + gap], c2w[i + gap])
+        if len(obs) < 50:
+            continue
+        r = obs / ref - 1.0
+        spreads.append(1.4826 * float(np.median(np.abs(r - np.median(r)))))
+    return float(np.median(spreads)) if spreads else 0.0

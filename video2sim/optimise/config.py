@@ -122,6 +122,8 @@ class OptimConfig:
     # 0.23 cm (door 1.18 -> 0.12, fridge door_l 1.53 -> 0.20; the init's 0.41), mean AE unchanged (0.82 -> 0.80);
     # a mono door's re-fit (0.45 -> 2.1 cm) lost agreement and was refused
     polish_axes: bool = True
+    hold_fitted_slides: bool = True  # a T part whose direction the init fitted to its tracks' pixels (monocular
+    # depth; slide_fit.py) keeps that direction here (not in the paper: the paper preset turns it off)
     polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
     polish_min_gain: float = 0.0
     snap_labels: bool = True  # the rendered label maps' borders re-cut along the image's edges (boundaries.py), as
@@ -140,7 +142,7 @@ def preset(name: str, **overrides) -> OptimConfig:
     """``paper``: the paper's iterations and thresholds at full resolution. ``fast``: fewer
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
-        cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False)
+        cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

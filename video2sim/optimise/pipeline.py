@@ -22,7 +22,9 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     frames where a hinged part shows only its other side (optimise/turned.py), and the
     turning parts' axis positions against depth (optimise/polish.py)."""
     frames = load_frames(cap, init_res.labels, cfg.downscale)
-    res = optimise(frames, init_res.parts, init_res.tracks, cfg, progress)
+    slides = (getattr(init_res, "preprocess", None) or {}).get("slide_fit", {})
+    held = frozenset(int(k) for k, v in slides.items() if v.get("taken")) if cfg.hold_fitted_slides else frozenset()
+    res = optimise(frames, init_res.parts, init_res.tracks, cfg, progress, held)
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
     keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)

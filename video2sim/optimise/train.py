@@ -46,20 +46,23 @@ def _default_axis(frame0: Frame, centre: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def optimise(frames: list[Frame], parts: list[PartMotion], tracks: dict, cfg: OptimConfig,
-             progress: bool = True) -> OptimResult:
+             progress: bool = True, hold_direction: frozenset = frozenset()) -> OptimResult:
     """frames: N frames at the render resolution (labels = the segmentation, part k = parts[k-1]);
-    tracks: {part id: {"X0": [M,3], "Xt": [M,N,3] NaN = invalid}} correspondences for L_motion."""
+    tracks: {part id: {"X0": [M,3], "Xt": [M,N,3] NaN = invalid}} correspondences for L_motion;
+    hold_direction: part ids whose axis direction is not optimised (a slide fitted to the
+    tracks' pixels under monocular depth, slide_fit.py: the losses here all see that depth)."""
     t_start = time.perf_counter()
     threads = torch.get_num_threads()
     if cfg.device == "cpu":
         torch.set_num_threads(cfg.torch_threads)  # small tensor ops: threads only contend
     try:
-        return _optimise(frames, parts, tracks, cfg, progress, t_start)
+        return _optimise(frames, parts, tracks, cfg, progress, t_start, hold_direction)
     finally:
         torch.set_num_threads(threads)
 
 
-def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: float) -> OptimResult:
+def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: float,
+               hold_direction: frozenset = frozenset()) -> OptimResult:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     dev = torch.device(cfg.device)
@@ -91,8 +94,11 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     if shade is not None:  # appearance: it settles with the Gaussians while the motions are held
         groups += [{"params": [shade.log_gain], "lr": cfg.lr_shading}]
     n_scene_groups = len(groups)  # the motion groups follow
-    for m in motions.values():
-        groups += [{"params": [m.direction], "lr": cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
+    held_dir = {}  # part id -> its direction's param group, while held
+    for k, m in motions.items():
+        if k in hold_direction and cfg.use_axis_init:
+            held_dir[k] = len(groups)
+        groups += [{"params": [m.direction], "lr": 0.0 if k in held_dir else cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
                    {"params": [m.dphi], "lr": cfg.lr_dphi if cfg.joint_param == "increments" else cfg.lr_phi},
                    {"params": [m.dalpha], "lr": cfg.lr_dalpha if cfg.joint_param == "increments" else cfg.lr_alpha}]
     opt = torch.optim.Adam(groups, eps=1e-15)
@@ -123,6 +129,9 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     for it in bar:
         if it == cfg.iter_judge:
             judged = _judge(scene, motions, radius, cfg, data, stats, init_types)
+            for k, i in held_dir.items():  # a held slide judged a turn after all: its axis is free again
+                if judged.get(k) not in (None, "T"):
+                    base_lr[i] = cfg.lr_direction
         hi_frame = n - 1 if warmup <= 0 else max(1, min(n - 1, int(round((n - 1) * (it + 1) / (warmup * cfg.iterations)))))
         if hi_frame > held:  # frames entering the window start where its last frame is (+ their initial steps)
             for m in motions.values():

@@ -1,0 +1,86 @@
+"""A sliding part's direction from its tracks' pixels (slide_fit.py) under depth whose scale drifts
+per frame, and the depth-reliability measure that decides when the initialisation uses it."""
+
+import numpy as np
+
+from video2sim.capture import load_transforms
+from video2sim.depth_align import align_if_drifting, depth_spread
+from video2sim.geometry import project, rotation_about
+from video2sim.initialise import PartMotion
+from video2sim.metrics import axis_angle_deg
+from video2sim.slide_fit import fit_slide
+
+
+def _scene(rng, n=40):
+    """Cameras sweeping 0.8 m sideways round a drawer front 1.5 m away that slides 0.25 m at
+    40 deg to the view in frames 10-25; tracks: 150 front points + 15 static ones (a part's
+    tracks that strayed onto the cabinet). Returns K, c2w [N, 4, 4], d_true, alpha_true [N],
+    pixels [M, N, 2], exact depths [M, N]."""
+    K = np.array([[220.0, 0, 128], [0, 220.0, 96], [0, 0, 1]])
+    c2w = np.tile(np.eye(4), (n, 1, 1))
+    for t in range(n):
+        x = -0.4 + 0.8 * t / (n - 1)
+        c2w[t, :3, :3] = rotation_about(np.array([0.0, 1.0, 0.0]), -np.arctan2(x, 1.5))  # looking at the origin
+        c2w[t, :3, 3] = [x, 0.0, -1.5]
+    d_true = rotation_about(np.array([0.0, 1.0, 0.0]), np.radians(40.0)) @ np.array([0.0, 0.0, -1.0])
+    alpha = 0.25 * np.clip((np.arange(n) - 10) / 15.0, 0.0, 1.0)
+    gx, gy = np.meshgrid(np.linspace(-0.15, 0.15, 15), np.linspace(-0.1, 0.1, 10))
+    front = np.stack([gx.ravel(), gy.ravel(), rng.uniform(-0.01, 0.01, gx.size)], 1)  # [150, 3]
+    static = np.stack([rng.uniform(-0.3, 0.3, 15), rng.uniform(0.15, 0.3, 15), np.zeros(15)], 1)
+    X = np.concatenate([front[:, None] + alpha[None, :, None] * d_true, np.repeat(static[:, None], n, 1)])
+    uv = np.empty(X.shape[:2] + (2,))
+    z = np.empty(X.shape[:2])
+    for t in range(n):
+        uv[:, t], z[:, t] = project(X[:, t], K, c2w[t])
+    return K, c2w, d_true, alpha, uv, z
+
+
+def test_slide_direction_comes_from_the_pixels_not_the_drifting_depth():
+    """Monocular-like depth (per-frame scale drift up to 5 %, a smooth 2 % ripple) puts the
+    tracked points centimetres off along the rays: a least-squares slide through them is
+    several degrees off. Fitted to the tracks' pixels (0.2 px noise), the direction comes back
+    within 0.5 deg and the slide length within 5 %; the stray static tracks are dropped."""
+    rng = np.random.default_rng(0)
+    K, c2w, d_true, alpha_true, uv, z = _scene(rng)
+    M, n = z.shape
+    uv = uv + rng.normal(0.0, 0.2, uv.shape)
+    drift = np.exp(np.clip(np.cumsum(rng.normal(0, 0.006, n)), -0.05, 0.05))  # [N]
+    ripple = 1.0 + 0.02 * np.cos(2 * np.pi * uv[..., 0] / 256 + np.arange(n) * 0.05)  # [M, N]
+    z_mono = z * drift[None] * ripple
+    Xt = np.empty((M, n, 3))
+    for t in range(n):  # what depth-backprojected tracks give: the pixel's ray at the wrong depth
+        pc = np.stack([(uv[:, t, 0] - K[0, 2]) / K[0, 0], (uv[:, t, 1] - K[1, 2]) / K[1, 1], np.ones(M)], 1)
+        Xt[:, t] = (pc * z_mono[:, t, None]) @ c2w[t, :3, :3].T + c2w[t, :3, 3]
+    # a 3D registration's slide: mean track displacement between rest and open, by least squares
+    disp = (Xt[:150, -1] - Xt[:150, 0]).mean(0)
+    d_reg = disp / np.linalg.norm(disp)
+    alpha_reg = (Xt[:150] - Xt[:150, :1]).mean(0) @ d_reg  # [N]
+    assert axis_angle_deg(d_reg, d_true) > 2.0, axis_angle_deg(d_reg, d_true)  # the drift's effect
+    pm = PartMotion("T", d_reg, np.zeros(3), np.zeros(n), alpha_reg, None, 0.2)
+    fit, info = fit_slide(pm, Xt, K, c2w)
+    assert info["taken"] and info["used"] <= 152, info  # the 15 static tracks are (nearly all) dropped
+    assert axis_angle_deg(fit.direction, d_true) < 0.5, axis_angle_deg(fit.direction, d_true)
+    assert abs(fit.alpha[-1] / alpha_true[-1] - 1.0) < 0.05, fit.alpha[-1]
+    assert fit.motion_type == "T" and np.all(fit.phi == 0)
+
+
+def test_too_few_tracks_leave_the_motion_as_it_was():
+    rng = np.random.default_rng(1)
+    K, c2w, d_true, alpha_true, uv, z = _scene(rng)
+    Xt = np.full((5, len(c2w), 3), np.nan)
+    pm = PartMotion("T", d_true, np.zeros(3), np.zeros(len(c2w)), alpha_true, None, 0.2)
+    fit, info = fit_slide(pm, Xt, K, c2w)
+    assert fit is pm and not info["taken"]
+
+
+def test_depth_spread_tells_monocular_from_sensor_depth(synth_capture):
+    """The initialisation fits slides to pixels only where depth disagrees with itself across
+    views by >= 1 % (SlideFitConfig.min_spread): sensor depth stays below, monocular-like
+    depth, even re-aligned per frame, above."""
+    kw = dict(frames=20, width=128, height=96, seed=1)
+    out = {}
+    for mode in ("sensor", "mono"):
+        cap = load_transforms(synth_capture("cupboard", depth=mode, **kw))
+        depths, _ = align_if_drifting([cap.depth(i) for i in range(cap.num_frames)], cap.K, cap.c2w_cv)
+        out[mode] = depth_spread(depths, cap.K, cap.c2w_cv)
+    assert out["sensor"] < 0.008 and out["mono"] > 0.012, out

@@ -40,6 +40,11 @@ class SlideFitConfig:
     min_frames: int = 3  # frames a track must be seen in
     reject_factor: float = 3.0  # a track whose median pixel error exceeds this x the tracks' median ...
     reject_min_px: float = 1.0  # ... and this is dropped before the second fit
+    stop_frac: float = 0.98  # the slide has stopped once it is this share of its largest value ...
+    after_stop_frames: int = 5  # ... and the tracks count this many frames beyond that. Chained flow tracks drift
+    # with time, and after the stop the frames add drift, not direction: drawer_mono_s1's drawer_6 (stops at
+    # frame 14 of 60) 4.85 -> 0.89 deg (median pixel error 0.30 -> 0.13 px); its 5 drawers' mean 1.66 -> 0.76
+    # (all frames / 0, 5, 10 frames after: 1.66 / 1.24 / 0.76 / 0.88)
     max_turn_deg: float = 15.0  # a fit that turns the direction further than this is not taken
     max_iter: int = 100  # Levenberg-Marquardt steps
 
@@ -179,7 +184,11 @@ def fit_slide(pm, Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitC
 
     cfg = cfg or SlideFitConfig()
     rng = np.random.default_rng(seed)
-    tracks, jj, tt, uv, z = _observations(np.asarray(Xt, np.float64), K, c2w, cfg, rng)
+    Xt = np.array(Xt, np.float64)  # [M, N, 3], a copy
+    a = np.abs(np.asarray(pm.alpha, np.float64))
+    last = min(len(a) - 1, int(np.argmax(a >= cfg.stop_frac * a.max())) + cfg.after_stop_frames)
+    Xt[:, last + 1:] = np.nan
+    tracks, jj, tt, uv, z = _observations(Xt, K, c2w, cfg, rng)
     info = {"tracks": int(len(tracks)), "taken": False}
     if len(tracks) < cfg.min_tracks:
         return pm, info
@@ -198,6 +207,7 @@ def fit_slide(pm, Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitC
         remap = np.cumsum(good) - 1
         d, alpha, P, err = _solve(d, alpha, P[good], remap[jj[keep]], tt[keep], uv[keep], z[keep], K, c2w,
                                   cfg.px_sigma, cfg.depth_sigma, cfg.max_iter)
+    alpha[last + 1:] = alpha[last] + alpha0[last + 1:] - alpha0[last]  # the init's (small) steps after the window
     turn = float(np.degrees(np.arccos(np.clip(d @ d0, -1.0, 1.0))))
     info.update({"used": int(good.sum()), "px_median": float(np.median(err)), "turn_deg": turn})
     if turn > cfg.max_turn_deg:

@@ -84,3 +84,24 @@ def test_depth_spread_tells_monocular_from_sensor_depth(synth_capture):
         depths, _ = align_if_drifting([cap.depth(i) for i in range(cap.num_frames)], cap.K, cap.c2w_cv)
         out[mode] = depth_spread(depths, cap.K, cap.c2w_cv)
     assert out["sensor"] < 0.008 and out["mono"] > 0.012, out
+
+
+def test_a_turning_part_is_not_taken_for_a_slide():
+    """Tracks of a 0.6 m door turning 60 deg about its edge (68 px at its far edge): the best
+    slide leaves its pixels 1.4 px off (median), above SlideFitConfig.max_px_median, and the
+    motion is left as it was. The guard is weak: each track's free depth lets a straight slide
+    follow an arc closely (a 0.4 m door turning 40 deg: 0.6 px; there the direction's turn,
+    19 deg > max_turn_deg, refuses it)."""
+    rng = np.random.default_rng(2)
+    K, c2w, _, _, _, _ = _scene(rng)
+    n = len(c2w)
+    phi = np.radians(60.0) * np.clip((np.arange(n) - 10) / 15.0, 0.0, 1.0)
+    gx, gy = np.meshgrid(np.linspace(-0.28, 0.3, 15), np.linspace(-0.15, 0.15, 10))
+    hinge = np.array([-0.3, 0.0, 0.0])
+    P = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], 1) - hinge
+    Xt = np.stack([P @ rotation_about(np.array([0.0, 1.0, 0.0]), a).T + hinge for a in phi], 1)  # [M, N, 3]
+    chord = (Xt[:, -1] - Xt[:, 0]).mean(0)
+    d = chord / np.linalg.norm(chord)
+    pm = PartMotion("T", d, np.zeros(3), np.zeros(n), (Xt - Xt[:, :1]).mean(0) @ d, None, 0.2)
+    fit, info = fit_slide(pm, Xt, K, c2w)
+    assert fit is pm and not info["taken"] and info["px_median"] > 1.2 and info["turn_deg"] < 15.0, info

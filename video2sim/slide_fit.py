@@ -36,7 +36,7 @@ class SlideFitConfig:
     px_sigma: float = 0.5  # px, the tracks' accuracy (median pixel error after the fit: 0.15-0.3 px)
     depth_sigma: float = 0.2  # relative, the first depth of each track
     max_tracks: int = 200  # a fixed random subset of the part's tracks
-    min_tracks: int = 12
+    min_tracks: int = 30  # (drawer_sensor_s2_posenoise's drawer_2, 23 tracks: 5.55 -> 6.69 deg; its others, 73-200: 3.4-5.1 -> 1.1-3.2)
     min_frames: int = 3  # frames a track must be seen in
     reject_factor: float = 3.0  # a track whose median pixel error exceeds this x the tracks' median ...
     reject_min_px: float = 1.0  # ... and this is dropped before the second fit
@@ -45,6 +45,7 @@ class SlideFitConfig:
     # with time, and after the stop the frames add drift, not direction: drawer_mono_s1's drawer_6 (stops at
     # frame 14 of 60) 4.85 -> 0.89 deg (median pixel error 0.30 -> 0.13 px); its 5 drawers' mean 1.66 -> 0.76
     # (all frames / 0, 5, 10 frames after: 1.66 / 1.24 / 0.76 / 0.88)
+    max_px_median: float = 1.0  # px: a fit that leaves the tracks further off is not taken (bench: 0.08-0.38)
     max_turn_deg: float = 15.0  # a fit that turns the direction further than this is not taken
     max_iter: int = 100  # Levenberg-Marquardt steps
 
@@ -179,7 +180,8 @@ def fit_slide(pm, Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitC
     re-fitted to the image motion of its tracks Xt [M, N, 3] (world points per frame, NaN =
     untracked; the pixels are their projections) under cameras K [3, 3], c2w [N, 4, 4] (OpenCV).
     Returns (motion, info): the input motion and info["taken"] False where the fit has too few
-    tracks or turns the direction beyond cfg.max_turn_deg."""
+    tracks, turns the direction beyond cfg.max_turn_deg or leaves the pixels further off than
+    cfg.max_px_median."""
     from video2sim.initialise import PartMotion
 
     cfg = cfg or SlideFitConfig()
@@ -210,7 +212,7 @@ def fit_slide(pm, Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitC
     alpha[last + 1:] = alpha[last] + alpha0[last + 1:] - alpha0[last]  # the init's (small) steps after the window
     turn = float(np.degrees(np.arccos(np.clip(d @ d0, -1.0, 1.0))))
     info.update({"used": int(good.sum()), "px_median": float(np.median(err)), "turn_deg": turn})
-    if turn > cfg.max_turn_deg:
+    if turn > cfg.max_turn_deg or info["px_median"] > cfg.max_px_median:
         return pm, info
     info["taken"] = True
     return PartMotion("T", d, pm.point, np.zeros_like(alpha), alpha, None, pm.radius), info

@@ -8,7 +8,7 @@ from video2sim.depth_align import align_if_drifting, depth_spread
 from video2sim.geometry import project, rotation_about
 from video2sim.initialise import PartMotion
 from video2sim.metrics import axis_angle_deg
-from video2sim.slide_fit import fit_slide
+from video2sim.slide_fit import SlideFitConfig, _observations, _problem, fit_slide
 
 
 def _scene(rng, n=40):
@@ -105,3 +105,26 @@ def test_a_turning_part_is_not_taken_for_a_slide():
     pm = PartMotion("T", d, np.zeros(3), np.zeros(n), (Xt - Xt[:, :1]).mean(0) @ d, None, 0.2)
     fit, info = fit_slide(pm, Xt, K, c2w)
     assert fit is pm and not info["taken"] and info["px_median"] > 1.2 and info["turn_deg"] < 15.0, info
+
+
+def test_the_analytic_jacobian_matches_central_differences():
+    """slide_fit._problem's sparse Jacobian against central differences of its residuals, at a
+    point off the solution (direction tilted, slide and points perturbed): every entry within
+    1e-5 of the largest (the residuals are in sigma units; entries up to ~1e3)."""
+    rng = np.random.default_rng(3)
+    K, c2w, d_true, alpha_true, uv, z = _scene(rng)
+    n = len(c2w)
+    Xt = np.empty(uv.shape[:2] + (3,))
+    for t in range(n):
+        pc = np.stack([(uv[:, t, 0] - K[0, 2]) / K[0, 0], (uv[:, t, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
+        Xt[:, t] = (pc * z[:, t, None]) @ c2w[t, :3, :3].T + c2w[t, :3, 3]
+    tracks, jj, tt, uv_o, z_o = _observations(Xt[:40], K, c2w, SlideFitConfig(), rng)
+    fun, jac, unpack = _problem(d_true, n, len(tracks), jj, tt, uv_o, z_o, K, c2w, 0.5, 0.2)
+    x = np.concatenate([[0.03, -0.02], alpha_true[1:] * 1.1, (Xt[tracks, 0] + rng.normal(0, 0.01, (len(tracks), 3))).ravel()])
+    J = jac(x).toarray()
+    eps = 1e-6
+    Jn = np.stack([(fun(x + e) - fun(x - e)) / (2 * eps) for e in np.eye(len(x)) * eps], 1)
+    assert J.shape == Jn.shape and np.abs(Jn).max() > 10
+    assert np.abs(J - Jn).max() <= 1e-5 * np.abs(Jn).max(), np.abs(J - Jn).max()
+    d, alpha, P = unpack(x)
+    assert np.isclose(np.linalg.norm(d), 1.0) and alpha[0] == 0.0 and P.shape == (len(tracks), 3)

@@ -114,13 +114,15 @@ def _levenberg_marquardt(fun, jac, x: np.ndarray, max_iter: int, rtol: float = 1
     return x
 
 
-def _solve(d0, alpha0, P0, jj, tt, uv, z_obs, K, c2w, px_sigma, depth_sigma, max_iter):
-    """One robust fit from (d0 [3], alpha0 [N], P0 [M, 3]) to the observations (track jj [O],
-    frame tt [O], pixel uv [O, 2]) and each track's first depth (z_obs [O], used where the
-    observation is its track's first). Returns d [3], alpha [N], P [M, 3], pixel error [O]."""
+def _problem(d0, n: int, M: int, jj, tt, uv, z_obs, K, c2w, px_sigma: float, depth_sigma: float):
+    """The fit's residuals in sigma units and their analytic sparse Jacobian, over the
+    parameters x = [w (2): d0's tilt in its perpendicular plane, alpha_1..alpha_{N-1}, P (3M)],
+    for the observations (track jj [O], sorted; frame tt [O]; pixel uv [O, 2]) and each track's
+    first depth (z_obs [O], read at its first observation). Returns (fun, jac, unpack): fun(x)
+    [2O + M], jac(x) sparse [2O + M, X], unpack(x) -> (d [3], alpha [N], P [M, 3])."""
     from scipy.sparse import csr_matrix
 
-    n, M, O = len(alpha0), len(P0), len(jj)
+    O = len(jj)
     B = _basis(d0)
     w2c = np.linalg.inv(c2w)  # [N, 4, 4]
     A, b = w2c[tt, :3, :3], w2c[tt, :3, 3]  # [O, 3, 3], [O, 3]
@@ -168,8 +170,16 @@ def _solve(d0, alpha0, P0, jj, tt, uv, z_obs, K, c2w, px_sigma, depth_sigma, max
             val.append((G @ d)[m])
         return csr_matrix((np.concatenate(val), (np.concatenate(r), np.concatenate(c))), shape=(2 * O + M, 2 + n_a + 3 * M))
 
+    return fun, jac, lambda x: unpack(x)[1:]
+
+
+def _solve(d0, alpha0, P0, jj, tt, uv, z_obs, K, c2w, px_sigma, depth_sigma, max_iter):
+    """One robust fit from (d0 [3], alpha0 [N], P0 [M, 3]) (observations as in _problem).
+    Returns d [3], alpha [N], P [M, 3], pixel error [O]."""
+    O = len(jj)
+    fun, jac, unpack = _problem(d0, len(alpha0), len(P0), jj, tt, uv, z_obs, K, c2w, px_sigma, depth_sigma)
     x = _levenberg_marquardt(fun, jac, np.concatenate([np.zeros(2), alpha0[1:], P0.ravel()]), max_iter)
-    _, d, alpha, P = unpack(x)
+    d, alpha, P = unpack(x)
     r = fun(x)
     err = px_sigma * np.hypot(r[:O], r[O:2 * O])
     return d, alpha, P, err

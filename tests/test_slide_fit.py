@@ -76,7 +76,7 @@ def test_too_few_tracks_leave_the_motion_as_it_was():
 def test_depth_spread_tells_monocular_from_sensor_depth(synth_capture):
     """The initialisation fits slides to pixels only where depth disagrees with itself across
     views by >= 1 % (SlideFitConfig.min_spread): sensor depth stays below, monocular-like
-    depth, even re-aligned per frame, above."""
+    depth, even re-aligned per frame, above (measured 0.0049 / 0.0167)."""
     kw = dict(frames=20, width=128, height=96, seed=1)
     out = {}
     for mode in ("sensor", "mono"):

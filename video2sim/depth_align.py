@@ -135,8 +135,8 @@ def depth_spread(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, step:
     """How far the depth of one frame disagrees with another's through the poses: the median
     over frame pairs (i, i + N/3, i every ``step`` frames) of the robust spread (1.4826 MAD) of
     their relative disparity difference. Moving parts and occlusions fall out as outliers.
-    Measured on the bench: sensor depth 0.004-0.006, monocular-like 0.016-0.036 (its smooth
-    distortion drifts over the video)."""
+    Measured on the bench: sensor depth 0.004-0.007 (0.0094 with pose noise), monocular-like
+    0.013-0.039 (its smooth distortion drifts over the video)."""
     n = len(depths)
     gap = max(1, n // 3)
     spreads = []

@@ -67,6 +67,14 @@ def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * (kx @ kx)
 
 
+def perpendicular_basis(d: np.ndarray) -> np.ndarray:
+    """[3, 2] orthonormal basis (columns) of the plane perpendicular to unit d [3]."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(d, a)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(d, u)], 1)
+
+
 def screw_transform(direction, point, phi: float, alpha: float) -> np.ndarray:
     """4x4 transform of a part from frame 0: rotate ``phi`` about the line
     (``direction``, ``point``), then translate ``alpha`` along ``direction``."""

@@ -9,8 +9,9 @@ the image motion of a translating part fixes its direction (a static camera sees
 run to the direction's vanishing point), and depth is needed only for the slide's length.
 
 Here every track j becomes a free frame-0 point P_j [3] and the part's frame-t position is
-P_j + alpha_t d. d (2 dof about the start), alpha_t and all P_j are fitted (Huber,
-scipy.optimize.least_squares with an analytic sparse Jacobian) to
+P_j + alpha_t d. d (2 dof about the start), alpha_t and all P_j are fitted (Huber loss,
+Levenberg-Marquardt with an analytic sparse Jacobian: scipy's least_squares, trf/lsmr, took
+2000 evaluations, 20-40 s per part, to converge on it) to
   - each tracked pixel, at ``px_sigma`` px, and
   - each track's first depth, as z_pred / z_obs - 1 at ``depth_sigma`` (20 %): depth sets
     the scale of the points and the slide; their shape comes from the parallax. The later
@@ -49,14 +50,6 @@ class SlideFitConfig:
     max_px_median: float = 1.0  # px: a fit that leaves the tracks further off is not taken (bench: 0.08-0.38)
     max_turn_deg: float = 15.0  # a fit that turns the direction further than this is not taken
     max_iter: int = 100  # Levenberg-Marquardt steps
-
-
-def _basis(d: np.ndarray) -> np.ndarray:
-    """[3, 2] orthonormal basis of the plane perpendicular to unit d."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(d, a)
-    u /= np.linalg.norm(u)
-    return np.stack([u, np.cross(d, u)], 1)
 
 
 def _observations(Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitConfig, rng):
@@ -122,8 +115,10 @@ def _problem(d0, n: int, M: int, jj, tt, uv, z_obs, K, c2w, px_sigma: float, dep
     [2O + M], jac(x) sparse [2O + M, X], unpack(x) -> (d [3], alpha [N], P [M, 3])."""
     from scipy.sparse import csr_matrix
 
+    from video2sim.geometry import perpendicular_basis
+
     O = len(jj)
-    B = _basis(d0)
+    B = perpendicular_basis(d0)  # [3, 2]
     w2c = np.linalg.inv(c2w)  # [N, 4, 4]
     A, b = w2c[tt, :3, :3], w2c[tt, :3, 3]  # [O, 3, 3], [O, 3]
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -208,9 +203,7 @@ def fit_slide(pm, Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitC
     d0 = np.asarray(pm.direction, np.float64) / np.linalg.norm(pm.direction)
     alpha0 = np.asarray(pm.alpha, np.float64)
     # start: each track's first observed point carried back to frame 0 by the motion
-    first = np.full(len(tracks), -1)
-    for o in range(len(jj) - 1, -1, -1):
-        first[jj[o]] = tt[o]
+    first = tt[np.unique(jj, return_index=True)[1]]  # [M] (jj is sorted)
     P0 = Xt[tracks, first] - alpha0[first, None] * d0
     d, alpha, P, err = _solve(d0, alpha0, P0, jj, tt, uv, z, K, c2w, cfg.px_sigma, cfg.depth_sigma, cfg.max_iter)
     med = np.array([np.median(err[jj == j]) for j in range(len(tracks))])

@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from video2sim.geometry import backproject, project
+from video2sim.geometry import backproject, perpendicular_basis, project
 from video2sim.screw import apply
 from video2sim.tracks import Tracks, chain, depth_at, lift
 
@@ -186,14 +186,6 @@ def crop_tracks(images: list, depths: list, K: np.ndarray, c2w: np.ndarray, regi
     return Tracks(uv, xyz, np.zeros(len(uv0), int))
 
 
-def _basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors [3] completing unit d [3] to an orthonormal basis."""
-    a = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(d, a)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(d, e1)
-
-
 def _rotate(P: np.ndarray, d: np.ndarray, q: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Points P [G, 3] turned by each of phi [F] about the line (d, q) -> [G, F, 3] (Rodrigues)."""
     p = P - q  # [G, 3]
@@ -322,7 +314,7 @@ def fit_joint(sets: list, kind: str, c2w: np.ndarray, f_scale: float = 2.0, min_
     c = np.median(np.concatenate([ts.X_ref for ts in sets]), axis=0)
     best = None
     for d0 in [V[:, 0] if kind == "R" else V[:, 2]]:  # R: displacements are normal to the axis; T: along it
-        e1, e2 = _basis(d0)
+        e1, e2 = perpendicular_basis(d0).T
         E = np.stack([e1, e2], 1)  # [3, 2]
         if kind == "R":  # the perpendicular bisectors of the displacements meet on the axis
             uv = np.linalg.lstsq(Dall @ E, np.einsum("ij,ij->i", Dall, Mall - c), rcond=None)[0]

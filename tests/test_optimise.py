@@ -274,6 +274,21 @@ def test_analyze_passes_the_optimisation_options_through(monkeypatch, tmp_path):
     assert seen["preset"] == "fast"
 
 
+def test_monocular_like_depth_takes_the_monocular_settings():
+    """for_depth: at the bench's sensor spreads (<= 0.0094) the configuration is unchanged; at
+    the monocular ones (>= 0.013) the axis point learns at lr_point_mono and the polish is off;
+    the paper preset keeps its own learning rate (and has no polish)."""
+    from video2sim.optimise.config import for_depth
+
+    fast = preset("fast")
+    assert for_depth(fast, 0.0094) == fast and for_depth(fast, None) == fast
+    mono = for_depth(fast, 0.013)
+    assert mono.lr_point == pytest.approx(1e-3) and fast.lr_point == pytest.approx(4e-3)
+    assert fast.polish_axes and not mono.polish_axes
+    paper = preset("paper")
+    assert for_depth(paper, 0.03).lr_point == paper.lr_point and not for_depth(paper, 0.03).polish_axes
+
+
 def test_a_held_slide_keeps_its_direction(synth_capture):
     """hold_direction (a slide the init fitted to its tracks' pixels, slide_fit.py): the drawer's
     direction, 3 deg off, comes out as it went in (to 1e-6) while the door's axis is optimised

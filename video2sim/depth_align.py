@@ -131,6 +131,12 @@ def align_if_drifting(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, 
     return (aligned if ok else depths), info
 
 
+# depth_spread at or above which a capture's depth is treated as monocular-like: the slide fit
+# (slide_fit.py) and the optimiser's monocular settings (optimise/config.py: for_depth) apply.
+# Bench: sensor 0.004-0.007 (0.0094 with pose noise), monocular-like 0.013-0.039
+MONO_LIKE_SPREAD = 0.01
+
+
 def depth_spread(depths: list[np.ndarray], K: np.ndarray, c2w: np.ndarray, step: int = 6) -> float:
     """How far the depth of one frame disagrees with another's through the poses: the median
     over frame pairs (i, i + N/3, i every ``step`` frames) of the robust spread (1.4826 MAD) of

@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from video2sim.depth_align import MONO_LIKE_SPREAD
+
 
 @dataclass
 class OptimConfig:
@@ -124,6 +126,15 @@ class OptimConfig:
     polish_axes: bool = True
     hold_fitted_slides: bool = True  # a T part whose direction the init fitted to its tracks' pixels (monocular
     # depth; slide_fit.py) keeps that direction here (not in the paper: the paper preset turns it off)
+    # under monocular-like depth (the init's preprocess.depth_spread >= mono_spread; for_depth): every loss but
+    # L_rend and the polish see depth that disagrees with itself by 1-4 % across views. Mono bench, the 8 R / RT
+    # parts of cupboard / laptop / lift chair / swivel / door (fast, seed 0), mean PE init 1.82 cm; optimised with
+    # lr_point 4e-3 / 1e-3 / 0: 2.54 / 1.83 / 1.89 cm (AE 2.18 / 2.33 / 2.62 deg; the door needs its point free:
+    # 5.97 -> 0.46 / 0.43 / 2.49 cm). The polish, a fit to that depth, raised the mean PE in each of four such
+    # runs (+0.07 to +0.13 cm), though its depth agreement rose: it is off there
+    mono_spread: float = MONO_LIKE_SPREAD
+    lr_point_mono: float | None = 1e-3  # m; None: lr_point
+    polish_axes_mono: bool = False
     polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
     polish_min_gain: float = 0.0
     snap_labels: bool = True  # the rendered label maps' borders re-cut along the image's edges (boundaries.py), as
@@ -138,11 +149,21 @@ class OptimConfig:
         return self.alpha_min_frac * radius
 
 
+def for_depth(cfg: OptimConfig, spread: float | None) -> OptimConfig:
+    """The configuration for a capture whose depth disagrees with itself across views by
+    ``spread`` (depth_align.depth_spread, the init's preprocess block): at or above
+    cfg.mono_spread the monocular settings replace lr_point and polish_axes."""
+    if spread is None or spread < cfg.mono_spread:
+        return cfg
+    return replace(cfg, lr_point=cfg.lr_point if cfg.lr_point_mono is None else cfg.lr_point_mono,
+                   polish_axes=cfg.polish_axes and cfg.polish_axes_mono)
+
+
 def preset(name: str, **overrides) -> OptimConfig:
     """``paper``: the paper's iterations and thresholds at full resolution. ``fast``: fewer
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
-        cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False)
+        cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False, lr_point_mono=None)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

@@ -163,7 +163,7 @@ def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: 
     from video2sim.analyze import InitConfig, run_init
     from video2sim.capture import load_transforms
     from video2sim.errors import UserError
-    from video2sim.optimise.config import preset
+    from video2sim.optimise.config import for_depth, preset
 
     t0 = time.perf_counter()
     cfg = preset(preset_name, **overrides)
@@ -177,6 +177,7 @@ def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: 
     if not init_res.parts:
         raise UserError("no moving part found: open the part further, or check depth and poses")
     cap = as_analysed(cap, init_res)
+    cfg = for_depth(cfg, (init_res.preprocess or {}).get("depth_spread"))  # monocular-like depth: OptimConfig
     res = run_optimise(cap, init_res, cfg, progress)
     write_full(out, init_res, res, cfg, preset_name, {"total_s": time.perf_counter() - t0}, capture)
     return init_res, res

@@ -33,8 +33,8 @@ from video2sim.depth_align import MONO_LIKE_SPREAD
 @dataclass
 class SlideFitConfig:
     min_spread: float = MONO_LIKE_SPREAD  # depth_spread at or above which T parts take the fit (sensor bench
-    # 0.004-0.007, mono 0.013-0.039). Under sensor depth the dense depth registration is far better: fitted from the init (all
-    # frames, before after_stop_frames), drawer_sensor_s0's 6 drawers went 0.03-0.60 -> 0.50-2.64 deg,
+    # 0.004-0.007, mono 0.013-0.039). Under sensor depth the dense depth registration is far better: fitted from
+    # the init (all frames, before after_stop_frames), drawer_sensor_s0's 6 drawers went 0.03-0.60 -> 0.50-2.64 deg,
     # flatdoor_sensor_s0 0.13 -> 0.38; mono, same fit: drawer_mono_s1 1.58-5.27 -> 0.47-4.64 (mean 3.61 -> 1.62),
     # flatdoor_mono_s1 3.02 -> 0.24. drawer_sensor_s2_posenoise (pose noise): 0.0094
     px_sigma: float = 0.5  # px, the tracks' accuracy (median pixel error after the fit: 0.15-0.3 px)

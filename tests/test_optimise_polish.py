@@ -1,5 +1,5 @@
 """optimise/polish.py: a hinge whose axis line drifted off (as the optimised Gaussians drift along
-the viewing rays) is put back on the depth, its direction held."""
+the viewing rays) and tilted is put back on the depth."""
 
 from __future__ import annotations
 
@@ -27,7 +27,9 @@ def test_a_drifted_hinge_line_is_put_back_on_the_depth(synth_capture):
     frame's angle 3 % short. Re-fitted to the depth, the line is within 0.8 cm of the true one
     (measured 0.60 cm; 0.21 cm from 2 cm the other way), the direction is unchanged, the angles
     are within 1 deg (0.16), and the fit is kept. A motion that is already right stays within
-    0.3 cm (0.16)."""
+    0.3 cm (0.16) and 0.2 deg (0.0: the held-direction fit scored best). The same drifted motion
+    tilted by 1.5 deg as well comes back within 0.3 deg (0.16) and 0.8 cm (0.09) with the
+    direction free."""
     cap_dir = synth_capture("door", frames=24, width=160, height=120, depth="sensor", seed=2)
     cap = load_transforms(cap_dir)
     labels = [cap.gt_mask(t) for t in range(cap.num_frames)]
@@ -38,7 +40,7 @@ def test_a_drifted_hinge_line_is_put_back_on_the_depth(synth_capture):
     assert 100 * line_distance(drifted.point, drifted.direction, true.point, true.direction) > 1.9
 
     res = SimpleNamespace(parts=[drifted], kept=[1], stats={})
-    out = polish_axes(cap, labels, res, min_gain=0.0, sigma=0.005)
+    out = polish_axes(cap, labels, res, min_gain=0.0, sigma=0.005, free_direction=False)
     got = res.parts[0]
     assert out["1"]["kept"], out
     pe = 100 * line_distance(got.point, got.direction, true.point, true.direction)
@@ -49,3 +51,16 @@ def test_a_drifted_hinge_line_is_put_back_on_the_depth(synth_capture):
     res = SimpleNamespace(parts=[true], kept=[1], stats={})
     polish_axes(cap, labels, res, min_gain=0.0, sigma=0.005)
     assert 100 * line_distance(res.parts[0].point, res.parts[0].direction, true.point, true.direction) < 0.3
+    assert axis_angle_deg(res.parts[0].direction, true.direction) < 0.2
+
+    # tilted by 1.5 deg as well (the optimised hinges of the sensor bench were 0.2-1.8 deg off): with the
+    # direction free the fit takes it back
+    tilt = np.cos(np.radians(1.5)) * true.direction + np.sin(np.radians(1.5)) * off
+    tilted = PartMotion("R", tilt, drifted.point, drifted.phi, drifted.alpha, None, 0.4)
+    res = SimpleNamespace(parts=[tilted], kept=[1], stats={})
+    out = polish_axes(cap, labels, res, min_gain=0.0, sigma=0.005)
+    got = res.parts[0]
+    assert out["1"]["kept"], out
+    ae = axis_angle_deg(got.direction, true.direction)
+    pe = 100 * line_distance(got.point, got.direction, true.point, true.direction)
+    assert ae < 0.3 and pe < 0.8, (ae, pe, out)

@@ -124,6 +124,11 @@ class OptimConfig:
     # 0.23 cm (door 1.18 -> 0.12, fridge door_l 1.53 -> 0.20; the init's 0.41), mean AE unchanged (0.82 -> 0.80);
     # a mono door's re-fit (0.45 -> 2.1 cm) lost agreement and was refused
     polish_axes: bool = True
+    polish_direction: bool = True  # after the held fit, one with the direction free too, from the optimiser's
+    # labels (polish.py). Sensor bench, the 12 R / RT parts (fast, seed 0), mean AE 1.07 -> 0.62 deg (swivel 2.14 ->
+    # 0.02, cupboard doors 0.37 / 1.81 / 1.24 / 0.99 -> 0.14 / 0.54 / 0.85 / 0.54, lift chair 0.34 -> 0.10, fridge
+    # door_l 0.46 -> 0.15), PE 0.25 -> 0.17 cm
+    polish_free_tol: float = 1e-3  # the free fit is taken unless its depth agreement is this much below the held one's
     hold_fitted_slides: bool = True  # a T part whose direction the init fitted to its tracks' pixels (monocular
     # depth; slide_fit.py) keeps that direction here (not in the paper: the paper preset turns it off)
     # under monocular-like depth (the init's preprocess.depth_spread >= mono_spread; for_depth): every loss but

@@ -28,12 +28,28 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
     keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
+    res.labels = rendered_labels(cap, init_res, res)
     if cfg.polish_axes:
         from video2sim.optimise.polish import polish_axes
 
-        res.stats["polished"] = polish_axes(cap, init_res.labels, res, cfg.polish_min_gain, cfg.polish_sigma,
-                                            cfg.turned_min_share)
+        res.stats["polished"] = polish_axes(cap, res.labels, res, cfg.polish_min_gain, cfg.polish_sigma,
+                                            cfg.turned_min_share, free_direction=cfg.polish_direction,
+                                            free_tol=cfg.polish_free_tol)
     return res
+
+
+def rendered_labels(cap, init_res, res: OptimResult) -> list[np.ndarray]:
+    """Label maps [H, W] per frame at the capture's resolution in the retained parts' ids, rendered
+    from the optimised scene under the motions its Gaussians were trained with (labels.py); the
+    init labels where the render says nothing, and for the parts too small to render
+    (keep_small_parts)."""
+    from video2sim.optimise.labels import capture_labels
+
+    init_labels = relabel(init_res.labels, res.kept)
+    labels, _ = capture_labels(cap, res.scene, res.trained_parts or res.parts, init_labels)
+    for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
+        labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]
+    return labels
 
 
 def keep_small_parts(init_res, res: OptimResult, min_px: float) -> None:
@@ -105,20 +121,13 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
     out = Path(out)
 
     def fill(tmp: Path) -> None:
-        labels = relabel(init_res.labels, res.kept)
-        if capture is not None:  # rendered from the optimised scene; the init labels where it says nothing
+        labels = relabel(init_res.labels, res.kept) if res.labels is None else res.labels
+        if capture is not None and res.labels is not None and cfg.snap_labels:
+            from video2sim.boundaries import snap_labels
             from video2sim.capture import load_transforms
-            from video2sim.optimise.labels import capture_labels
 
-            cap = as_analysed(load_transforms(capture), init_res)
-            init_labels = labels
-            labels, _ = capture_labels(cap, res.scene, res.trained_parts or res.parts, labels)  # (polish.py)
-            for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
-                labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]
-            if cfg.snap_labels:
-                from video2sim.boundaries import snap_labels
-
-                labels = snap_labels(labels, [cap.image(i) for i in range(cap.num_frames)])
+            cap = load_transforms(capture)
+            labels = snap_labels(labels, [cap.image(i) for i in range(cap.num_frames)])
         (tmp / "segmentation").mkdir()
         for i, lab in enumerate(labels):
             write_label_map(tmp / "segmentation" / f"{i:05d}.png", lab)
@@ -132,8 +141,9 @@ def write_full(out: Path, init_res, res: OptimResult, cfg: OptimConfig, preset_n
                                             "(optimise/labels.py: front-most part surfels agreeing with the "
                                             "observed depth; the init label maps, retained parts renumbered, "
                                             "where the render does not cover a pixel)"
-                                            + ("; borders snapped to the image edges (boundaries.py)" if cfg.snap_labels else "")
-                                            if capture is not None
+                                            + ("; borders snapped to the image edges (boundaries.py)"
+                                               if cfg.snap_labels and capture is not None else "")
+                                            if res.labels is not None
                                             else "the initialisation's label maps; pruned parts are static, the "
                                             "retained parts renumbered",
                             "checkpoint": "gaussians.npz", "config": asdict(cfg)},

@@ -1,5 +1,5 @@
-"""After the optimisation: each turning part's axis position and joint values re-fitted to the
-observed depth, its axis direction held (not in the paper).
+"""After the optimisation: each turning part's axis (direction and position) and joint values
+re-fitted to the observed depth (not in the paper).
 
 The photometric losses pin a hinge's direction well but leave its surface, and with it the
 axis line, free to slide along the viewing rays: the optimised Gaussians of the sensor bench's
@@ -7,7 +7,11 @@ parts sit 1-2 cm behind the depth they started on (laptop lid median +1.8 cm), a
 lines came out 0.5-2 cm from the truth where the initialisation's, fitted to depth, were
 0.03-0.9 cm off. Here the part's dense label points (the frame where its label is largest,
 carried to frame 0 by the optimised motion) are registered to every frame's depth
-(icp.refine_screw_joints, point-to-plane) with the optimised direction fixed."""
+(icp.refine_screw_joints, point-to-plane), from the optimised motion. The direction was
+first held here, on the belief that the photometric losses pin it; they pin it to about a
+degree: on the sensor bench the optimised hinges were 0.2-1.8 deg off (cupboard doors 0.4 /
+1.8 / 1.2 / 1.0) and the same fit with the direction free brought them to 0.06-0.6 deg (see
+OptimConfig.polish_direction)."""
 
 from __future__ import annotations
 
@@ -15,33 +19,39 @@ import numpy as np
 
 
 def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: float, min_share: float = 0.5,
-                min_points: int = 100) -> dict:
-    """Re-fit the axis point and joint values of every retained R / RT part of the optimiser's
-    result ``res`` (in place) to the capture's depth, direction held. ``labels``: the init label
-    maps [H, W] (input part ids, res.kept maps to them). A part takes the re-fit only if its
-    depth agreement (initialise._depth_score with ``sigma``, per point and frame) gains at least
-    ``min_gain``. Only the frames where at least ``min_share`` of those points face the camera
-    take part (optimise/turned.py's rule): fitted to the inner face that a door turned past
-    ~80 deg shows, the front face's points pulled the shipped sample's hinge 2 cm off by the
-    board's thickness. Parts that kept the init's motion (res.stats["init_motion"]) are left alone.
-    The motions replaced are kept in res.trained_parts: the Gaussians were trained under them,
-    and render the label maps right only under them.
-    Returns {part id: {"shift_cm", "score_before", "score_after", "kept"}}."""
-    from video2sim.icp import frame_cloud, refine_screw_joints
-    from video2sim.initialise import PartMotion, _depth_score, mask_points
+                min_points: int = 100, free_direction: bool = True, free_tol: float = 1e-3) -> dict:
+    """Re-fit the axis and joint values of every retained R / RT part of the optimiser's result
+    ``res`` (in place) to the capture's depth: first the axis position and joints with the
+    direction held, then, with ``free_direction``, the direction too from there; the second fit
+    is taken unless its depth agreement (initialise._depth_score with ``sigma``, per point and
+    frame) is more than ``free_tol`` below the first's. The free fit scores within +-3e-4 of the
+    held one where it takes a tilted hinge back (sensor bench), and 5e-3 below where it tilts
+    one that was right (the laptop lid 0.93 -> 1.17 deg). A part takes the re-fit only if its
+    agreement gains at least ``min_gain`` over the optimised motion's. ``labels``: label maps
+    [H, W] per frame in res.parts' ids 1.. (pipeline.rendered_labels: the optimised scene's;
+    fitted to the init's, the sensor cupboard's doors stayed 0.5-1.4 deg off). Only the frames
+    where at least ``min_share`` of those points face the camera take part (optimise/turned.py's
+    rule): fitted to the inner face that a door turned past ~80 deg shows, the front face's
+    points pulled the shipped sample's hinge 2 cm off by the board's thickness. Parts that kept
+    the init's motion (res.stats["init_motion"]) are left alone. The motions replaced are kept
+    in res.trained_parts: the Gaussians were trained under them, and render the label maps right
+    only under them.
+    Returns {part id: {"shift_cm", "turn_deg", "score_before", "score_after", "kept"}}."""
+    from video2sim.icp import frame_cloud
+    from video2sim.initialise import _depth_score, mask_points
     from video2sim.optimise.turned import facing_share
     from video2sim.screw import apply
 
     c2w = cap.c2w_cv
     clouds = None
     out = {}
-    for k, (pm, old) in enumerate(zip(res.parts, res.kept), start=1):
+    for k, pm in enumerate(res.parts, start=1):
         if pm.motion_type not in ("R", "RT") or k in res.stats.get("init_motion", []):
             continue
-        t = int(np.argmax([(lab == old).sum() for lab in labels]))
+        t = int(np.argmax([(lab == k).sum() for lab in labels]))
         if clouds is None:
             clouds = [frame_cloud(cap.depth(i), cap.K, c2w[i]) for i in range(cap.num_frames)]
-        src, src_n = mask_points(clouds[t], c2w[t], labels[t] == old)
+        src, src_n = mask_points(clouds[t], c2w[t], labels[t] == k)
         if len(src) < min_points:
             continue
         back = np.linalg.inv(pm.transforms()[t])  # the label's points where the motion puts them at frame 0
@@ -49,18 +59,33 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
         # frames where that face is turned away show the part's other face, a board's thickness off: no say there
         facing = facing_share(src, src_n, pm, c2w) >= min_share  # [N]
         seen = [c if f else (c[0], c[1], np.zeros_like(c[2])) for c, f in zip(clouds, facing)]
-        d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, pm.direction, pm.point, pm.motion_type, pm.phi,
-                                                     pm.alpha, seen, cap.K, c2w, fix_direction=True)
-        pitch = None if pm.pitch is None else float(phi @ alpha / (phi @ phi))  # helical: refitted to the new joints
-        new = PartMotion(pm.motion_type, pm.direction, q, phi, alpha, pitch, pm.radius)
         before = _depth_score(src, src_n, pm.transforms(), seen, cap.K, c2w, sigma)
-        after = _depth_score(src, src_n, new.transforms(), seen, cap.K, c2w, sigma)
-        dq = q - pm.point
+        new, after = _fit(pm, True, src, src_n, seen, cap, sigma)  # the position first, the direction held
+        if free_direction:  # then the direction too, from there; taken unless the agreement drops by > free_tol
+            free, score = _fit(new, False, src, src_n, seen, cap, sigma)
+            if score >= after - free_tol:
+                new, after = free, score
+        dq = new.point - pm.point
         shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction))
         kept = after >= before + min_gain
         if kept:
             if getattr(res, "trained_parts", None) is None:
                 res.trained_parts = list(res.parts)
             res.parts[k - 1] = new
-        out[str(k)] = {"shift_cm": 100 * shift, "score_before": before, "score_after": after, "kept": bool(kept)}
+        turn = float(np.degrees(np.arccos(np.clip(abs(new.direction @ pm.direction), 0.0, 1.0))))
+        out[str(k)] = {"shift_cm": 100 * shift, "turn_deg": turn, "score_before": before, "score_after": after,
+                       "kept": bool(kept)}
     return out
+
+
+def _fit(pm, fix_direction: bool, src: np.ndarray, src_n: np.ndarray, seen: list, cap, sigma: float) -> tuple:
+    """One re-fit of motion pm to the frames' depth ``seen`` from the part's frame-0 points src
+    [P, 3] / normals src_n [P, 3] -> (the re-fitted PartMotion, its depth agreement)."""
+    from video2sim.icp import refine_screw_joints
+    from video2sim.initialise import PartMotion, _depth_score
+
+    d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, pm.direction, pm.point, pm.motion_type, pm.phi,
+                                                 pm.alpha, seen, cap.K, cap.c2w_cv, fix_direction=fix_direction)
+    pitch = None if pm.pitch is None else float(phi @ alpha / (phi @ phi))  # helical: refitted to the new joints
+    new = PartMotion(pm.motion_type, d, q, phi, alpha, pitch, pm.radius)
+    return new, _depth_score(src, src_n, new.transforms(), seen, cap.K, cap.c2w_cv, sigma)

@@ -34,6 +34,8 @@ class OptimResult:
     # the motions the Gaussians were trained with, where a later stage re-fitted parts (optimise/polish.py):
     # the label maps are rendered with these, since the Gaussians only sit right under their own motion
     trained_parts: list[PartMotion] | None = None
+    labels: list[np.ndarray] | None = None  # [H, W] per frame, capture resolution, retained ids: rendered from
+    # the optimised scene (pipeline.rendered_labels)
 
 
 def _t(a, device):

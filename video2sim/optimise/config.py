@@ -128,7 +128,10 @@ class OptimConfig:
     # labels (polish.py). Sensor bench, the 12 R / RT parts (fast, seed 0), mean AE 1.07 -> 0.62 deg (swivel 2.14 ->
     # 0.02, cupboard doors 0.37 / 1.81 / 1.24 / 0.99 -> 0.14 / 0.54 / 0.85 / 0.54, lift chair 0.34 -> 0.10, fridge
     # door_l 0.46 -> 0.15), PE 0.25 -> 0.17 cm
-    polish_free_tol: float = 1e-3  # the free fit is taken unless its depth agreement is this much below the held one's
+    polish_free_tol: float = 2.5e-3  # the free fit is taken unless its depth agreement is this much below the held
+    # one's. Where it took a tilted hinge back it scored from 9e-4 above to 1.8e-3 below (swivel_sensor_s0 seed 1,
+    # three runs: refused at a tolerance of 1e-3, AE 2.37 deg; 6e-4 below, 1.00 deg; 1.8e-3 below, 0.08 deg); where
+    # it tilted a right one 5.5e-3 to 6.5e-3 below (the laptop lid, three runs: 0.93 -> 1.17 deg)
     hold_fitted_slides: bool = True  # a T part whose direction the init fitted to its tracks' pixels (monocular
     # depth; slide_fit.py) keeps that direction here (not in the paper: the paper preset turns it off)
     # under monocular-like depth (the init's preprocess.depth_spread >= mono_spread; for_depth): every loss but

@@ -19,14 +19,15 @@ import numpy as np
 
 
 def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: float, min_share: float = 0.5,
-                min_points: int = 100, free_direction: bool = True, free_tol: float = 1e-3) -> dict:
+                min_points: int = 100, free_direction: bool = True, free_tol: float = 2.5e-3) -> dict:
     """Re-fit the axis and joint values of every retained R / RT part of the optimiser's result
     ``res`` (in place) to the capture's depth: first the axis position and joints with the
     direction held, then, with ``free_direction``, the direction too from there; the second fit
     is taken unless its depth agreement (initialise._depth_score with ``sigma``, per point and
-    frame) is more than ``free_tol`` below the first's. The free fit scores within +-3e-4 of the
-    held one where it takes a tilted hinge back (sensor bench), and 5e-3 below where it tilts
-    one that was right (the laptop lid 0.93 -> 1.17 deg). A part takes the re-fit only if its
+    frame) is more than ``free_tol`` below the first's. Where the free fit took a tilted hinge back
+    (sensor bench) it scored from 9e-4 above to 1.8e-3 below the held one; where it tilted one
+    that was right, 5.5e-3 to 6.5e-3 below (the laptop lid, 0.93 -> 1.17 deg). The agreement is nearly
+    flat in the direction, so here it only vetoes. A part takes the re-fit only if its
     agreement gains at least ``min_gain`` over the optimised motion's. ``labels``: label maps
     [H, W] per frame in res.parts' ids 1.. (pipeline.rendered_labels: the optimised scene's;
     fitted to the init's, the sensor cupboard's doors stayed 0.5-1.4 deg off). Only the frames
@@ -36,7 +37,8 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
     the init's motion (res.stats["init_motion"]) are left alone. The motions replaced are kept
     in res.trained_parts: the Gaussians were trained under them, and render the label maps right
     only under them.
-    Returns {part id: {"shift_cm", "turn_deg", "score_before", "score_after", "kept"}}."""
+    Returns {part id: {"shift_cm", "turn_deg", "score_before", "score_after", "score_held",
+    "score_free" (with free_direction), "kept"}}."""
     from video2sim.icp import frame_cloud
     from video2sim.initialise import _depth_score, mask_points
     from video2sim.optimise.turned import facing_share
@@ -61,10 +63,11 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
         seen = [c if f else (c[0], c[1], np.zeros_like(c[2])) for c, f in zip(clouds, facing)]
         before = _depth_score(src, src_n, pm.transforms(), seen, cap.K, c2w, sigma)
         new, after = _fit(pm, True, src, src_n, seen, cap, sigma)  # the position first, the direction held
+        rec = {"score_held": after}
         if free_direction:  # then the direction too, from there; taken unless the agreement drops by > free_tol
-            free, score = _fit(new, False, src, src_n, seen, cap, sigma)
-            if score >= after - free_tol:
-                new, after = free, score
+            free, rec["score_free"] = _fit(new, False, src, src_n, seen, cap, sigma)
+            if rec["score_free"] >= after - free_tol:
+                new, after = free, rec["score_free"]
         dq = new.point - pm.point
         shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction))
         kept = after >= before + min_gain
@@ -74,7 +77,7 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
             res.parts[k - 1] = new
         turn = float(np.degrees(np.arccos(np.clip(abs(new.direction @ pm.direction), 0.0, 1.0))))
         out[str(k)] = {"shift_cm": 100 * shift, "turn_deg": turn, "score_before": before, "score_after": after,
-                       "kept": bool(kept)}
+                       **rec, "kept": bool(kept)}
     return out
 
 

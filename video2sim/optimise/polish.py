@@ -1,17 +1,15 @@
 """After the optimisation: each turning part's axis (direction and position) and joint values
 re-fitted to the observed depth (not in the paper).
 
-The photometric losses pin a hinge's direction well but leave its surface, and with it the
-axis line, free to slide along the viewing rays: the optimised Gaussians of the sensor bench's
-parts sit 1-2 cm behind the depth they started on (laptop lid median +1.8 cm), and the axis
-lines came out 0.5-2 cm from the truth where the initialisation's, fitted to depth, were
-0.03-0.9 cm off. Here the part's dense label points (the frame where its label is largest,
-carried to frame 0 by the optimised motion) are registered to every frame's depth
-(icp.refine_screw_joints, point-to-plane), from the optimised motion. The direction was
-first held here, on the belief that the photometric losses pin it; they pin it to about a
-degree: on the sensor bench the optimised hinges were 0.2-1.8 deg off (cupboard doors 0.4 /
-1.8 / 1.2 / 1.0) and the same fit with the direction free brought them to 0.06-0.6 deg (see
-OptimConfig.polish_direction)."""
+The photometric losses pin a hinge's direction only to about a degree, and leave its surface,
+and with it the axis line, free to slide along the viewing rays: the optimised Gaussians of the
+sensor bench's parts sit 1-2 cm behind the depth they started on (laptop lid median +1.8 cm),
+the axis lines came out 0.5-2 cm from the truth where the initialisation's, fitted to depth,
+were 0.03-0.9 cm off, and the directions 0.2-2.2 deg off. Here the part's dense label points
+(the frame where its label is largest, carried to frame 0 by the optimised motion) are
+registered to every frame's depth (icp.refine_screw_joints, point-to-plane), from the
+optimised motion: first with its direction held, then free (sensor bench, fast, the 12 hinges:
+AE 1.07 -> 0.62 deg, PE 0.25 -> 0.17 cm; see OptimConfig.polish_direction)."""
 
 from __future__ import annotations
 
@@ -24,10 +22,10 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
     ``res`` (in place) to the capture's depth: first the axis position and joints with the
     direction held, then, with ``free_direction``, the direction too from there; the second fit
     is taken unless its depth agreement (initialise._depth_score with ``sigma``, per point and
-    frame) is more than ``free_tol`` below the first's. Where the free fit took a tilted hinge back
-    (sensor bench) it scored from 9e-4 above to 1.8e-3 below the held one; where it tilted one
-    that was right, 5.5e-3 to 6.5e-3 below (the laptop lid, 0.93 -> 1.17 deg). The agreement is nearly
-    flat in the direction, so here it only vetoes. A part takes the re-fit only if its
+    frame) is more than ``free_tol`` below the first's. Where the free fit took a tilted hinge
+    back (sensor bench) it scored from 9e-4 above to 1.8e-3 below the held one; where it tilted
+    one that was right, 5.5e-3 to 6.5e-3 below (the laptop lid, 0.93 -> 1.17 deg). The agreement
+    is nearly flat in the direction, so here it only vetoes. A part takes the re-fit only if its
     agreement gains at least ``min_gain`` over the optimised motion's. ``labels``: label maps
     [H, W] per frame in res.parts' ids 1.. (pipeline.rendered_labels: the optimised scene's;
     fitted to the init's, the sensor cupboard's doors stayed 0.5-1.4 deg off). Only the frames
@@ -41,6 +39,7 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
     "score_free" (with free_direction), "kept"}}."""
     from video2sim.icp import frame_cloud
     from video2sim.initialise import _depth_score, mask_points
+    from video2sim.metrics import axis_angle_deg
     from video2sim.optimise.turned import facing_share
     from video2sim.screw import apply
 
@@ -75,7 +74,7 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
             if getattr(res, "trained_parts", None) is None:
                 res.trained_parts = list(res.parts)
             res.parts[k - 1] = new
-        turn = float(np.degrees(np.arccos(np.clip(abs(new.direction @ pm.direction), 0.0, 1.0))))
+        turn = axis_angle_deg(new.direction, pm.direction)
         out[str(k)] = {"shift_cm": 100 * shift, "turn_deg": turn, "score_before": before, "score_after": after,
                        **rec, "kept": bool(kept)}
     return out

@@ -11,7 +11,7 @@ import numpy as np
 from video2sim.capture import load_transforms
 from video2sim.initialise import PartMotion
 from video2sim.metrics import axis_angle_deg, line_distance
-from video2sim.optimise.polish import polish_axes
+from video2sim.optimise.polish import _anchor_frames, _relative, polish_axes
 
 
 def _true_motion(cap_dir) -> PartMotion:
@@ -64,3 +64,52 @@ def test_a_drifted_hinge_line_is_put_back_on_the_depth(synth_capture):
     ae = axis_angle_deg(got.direction, true.direction)
     pe = 100 * line_distance(got.point, got.direction, true.point, true.direction)
     assert ae < 0.3 and pe < 0.8, (ae, pe, out)
+
+
+def test_a_hinge_labelled_only_where_it_is_open_is_fitted_from_there(synth_capture):
+    """The same door and drifted motion, tilted by 1.5 deg (across the door, then along it),
+    with a label only in the last frame, where the door is 55 deg open. The label's points stay
+    where that frame's depth puts them (the anchor): carried to frame 0 by the tilted motion, as
+    the polish did before, they took its tilt along (measured: AE stayed 1.5 deg, PE 5.3 / 2.0
+    cm). Anchored, the hinge comes back within 0.3 deg (measured 0.05 / 0.10) and 0.5 cm (0.21 /
+    0.15)."""
+    cap_dir = synth_capture("door", frames=24, width=160, height=120, depth="sensor", seed=2)
+    cap = load_transforms(cap_dir)
+    n = cap.num_frames
+    labels = [cap.gt_mask(t) if t == n - 1 else np.zeros_like(cap.gt_mask(t)) for t in range(n)]
+    true = _true_motion(cap_dir)
+    assert np.degrees(true.phi[-1]) > 50
+    across = np.cross(true.direction, [1.0, 0.0, 0.0])
+    across /= np.linalg.norm(across)
+    for tilt_to in (across, np.cross(true.direction, across)):
+        tilt = np.cos(np.radians(1.5)) * true.direction + np.sin(np.radians(1.5)) * tilt_to
+        start = PartMotion("R", tilt, true.point + 0.02 * across, 0.97 * true.phi, true.alpha, None, 0.4)
+        res = SimpleNamespace(parts=[start], kept=[1], stats={})
+        out = polish_axes(cap, labels, res, min_gain=0.0, sigma=0.005)
+        got = res.parts[0]
+        assert out["1"]["kept"] and out["1"]["anchors"] == [n - 1], out
+        ae = axis_angle_deg(got.direction, true.direction)
+        pe = 100 * line_distance(got.point, got.direction, true.point, true.direction)
+        assert ae < 0.3 and pe < 0.5, (ae, pe, out)
+        assert got.phi[0] == 0.0 and np.degrees(np.abs(got.phi - true.phi)).max() < 1.0
+
+
+def test_anchor_frames_and_the_motion_relative_to_an_anchor():
+    """_anchor_frames: the largest label first, then frames with at least half its area spread
+    over their joint values; _relative(pm, a).transforms()[t] is pm's M[t] M[a]^-1 (to 1e-12),
+    for a turn and for a screw (RT)."""
+    areas = [0, 10, 60, 100, 90, 20, 80, 70]
+    phi = np.array([0.0, 0.1, 0.2, 0.3, 0.5, 0.6, 0.8, 1.0])
+    # frames with area >= 50 by joint value: 2, 3, 4, 6, 7; at 0, 1/3, 2/3, 1 of that list (rounded
+    # positions 0, 1, 3, 4): 2, 3, 6, 7; the largest (3) first
+    assert _anchor_frames(areas, phi, 4, 0.5) == [3, 2, 6, 7]
+    assert _anchor_frames(areas, phi, 1, 0.5) == [3]
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=3)
+    for alpha in (np.zeros(len(phi)), 0.2 * phi):
+        pm = PartMotion("RT" if alpha.any() else "R", d / np.linalg.norm(d), rng.normal(size=3), phi, alpha, None, 0.3)
+        M = pm.transforms()
+        for a in (0, 3, 7):
+            R = _relative(pm, a).transforms()
+            for t in range(len(phi)):
+                assert np.abs(R[t] - M[t] @ np.linalg.inv(M[a])).max() < 1e-12

@@ -71,7 +71,7 @@ def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
 def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
                         alpha: np.ndarray, clouds, K, c2w, rounds: int = 30, max_dist: float = 0.03,
                         free_joints: bool = True, huber: float = 0.005, huber_start: float = 0.02,
-                        min_assoc: int = 30, tol: float = 1e-4, fix_direction: bool = False):
+                        min_assoc: int = 30, tol: float = 1e-4, fix_direction: bool = False, ref: int = 0):
     """Refine one screw axis and, with ``free_joints``, the joint values phi / alpha [N] of the
     frames where the part has moved, together against those frames' depth (point-to-plane,
     projective association re-made each round, Huber weights shrinking from huber_start to
@@ -115,7 +115,7 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
             dv = d + p[0] * e1 + p[1] * e2
             return dv / np.linalg.norm(dv), q + p[2] * e1 + p[3] * e2
 
-        moved = [t for t in range(1, n) if abs(phi[t]) > 0.05 or abs(alpha[t]) > 0.01]
+        moved = [t for t in range(n) if t != ref and (abs(phi[t] - phi[ref]) > 0.05 or abs(alpha[t] - alpha[ref]) > 0.01)]
         base = {t: residuals(d, q, t, phi[t], alpha[t]) for t in moved}
         frames = [t for t in moved if len(base[t][0]) >= (min_assoc if free_joints else 1)]
         if not frames or sum(len(base[t][0]) for t in frames) < 10:

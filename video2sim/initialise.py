@@ -251,7 +251,8 @@ def _orient(d: np.ndarray, phi: np.ndarray, alpha: np.ndarray, mt: str):
     return d, phi, alpha
 
 
-def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w, sigma: float | None = None) -> float:
+def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c2w, sigma: float | None = None,
+                 ref: int = 0) -> float:
     """Agreement of the part's frame-0 points src [P, 3] (normals src_n [P, 3]) carried by the
     transforms M [N, 4, 4] with every frame's depth: front-facing points score +1 where the depth
     agrees and -2 where the frame sees through them; mean per point and frame. With ``sigma``
@@ -261,7 +262,9 @@ def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c
     from video2sim.geometry import project
 
     total = 0.0
-    for t in range(1, len(M)):
+    for t in range(len(M)):
+        if t == ref:
+            continue
         Q = apply(M[t], src)
         nQ = src_n @ M[t][:3, :3].T
         z_img = _depth_of(clouds[t], c2w[t])

@@ -34,7 +34,8 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
 
         res.stats["polished"] = polish_axes(cap, res.labels, res, cfg.polish_min_gain, cfg.polish_sigma,
                                             cfg.turned_min_share, free_direction=cfg.polish_direction,
-                                            free_tol=cfg.polish_free_tol)
+                                            free_tol=cfg.polish_free_tol, anchors=cfg.polish_anchors,
+                                            max_points=cfg.polish_max_points)
     return res
 
 

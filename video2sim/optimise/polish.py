@@ -5,11 +5,19 @@ The photometric losses pin a hinge's direction only to about a degree, and leave
 and with it the axis line, free to slide along the viewing rays: the optimised Gaussians of the
 sensor bench's parts sit 1-2 cm behind the depth they started on (laptop lid median +1.8 cm),
 the axis lines came out 0.5-2 cm from the truth where the initialisation's, fitted to depth,
-were 0.03-0.9 cm off, and the directions 0.2-2.2 deg off. Here the part's dense label points
-(the frame where its label is largest, carried to frame 0 by the optimised motion) are
-registered to every frame's depth (icp.refine_screw_joints, point-to-plane), from the
-optimised motion: first with its direction held, then free (sensor bench, fast, the 12 hinges:
-AE 1.07 -> 0.62 deg, PE 0.25 -> 0.17 cm; see OptimConfig.polish_direction)."""
+were 0.03-0.9 cm off, and the directions 0.2-2.2 deg off.
+
+Here the part's dense label points of one frame (its anchor) are registered to every other
+frame's depth (icp.refine_screw_joints, point-to-plane) under the motion relative to the
+anchor, from the optimised motion: first with its direction held, then free. The points stay
+where the anchor's depth put them: carried to frame 0 by the motion being corrected, as this
+module did at first, they took that motion's error along (the sensor laptop lid's free fit
+stayed 1.1-1.4 deg off from a 0.9 deg start; 0.15 anchored). One anchor's fit is still 0.1-0.9
+deg off (label borders, the anchor frame's own depth noise), differently for each anchor, so the
+fit is made from several anchors spread over the joint range and their axes are averaged.
+Offline, from the sensor bench's pre-polish motions (fast, seed 0, 11 hinges): mean AE with one
+anchor at frame 0 (the old polish) 0.50 deg, one anchored at the largest label 0.37, the mean of
+four anchors 0.20, of six 0.15."""
 
 from __future__ import annotations
 
@@ -17,31 +25,32 @@ import numpy as np
 
 
 def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: float, min_share: float = 0.5,
-                min_points: int = 100, free_direction: bool = True, free_tol: float = 2.5e-3) -> dict:
+                min_points: int = 100, free_direction: bool = True, free_tol: float = 2.5e-3, anchors: int = 6,
+                max_points: int = 4000, min_area: float = 0.5) -> dict:
     """Re-fit the axis and joint values of every retained R / RT part of the optimiser's result
-    ``res`` (in place) to the capture's depth: first the axis position and joints with the
-    direction held, then, with ``free_direction``, the direction too from there; the second fit
-    is taken unless its depth agreement (initialise._depth_score with ``sigma``, per point and
-    frame) is more than ``free_tol`` below the first's. Where the free fit took a tilted hinge
-    back (sensor bench) it scored from 9e-4 above to 1.8e-3 below the held one; where it tilted
-    one that was right, 5.5e-3 to 6.5e-3 below (the laptop lid, 0.93 -> 1.17 deg). The agreement
-    is nearly flat in the direction, so here it only vetoes. A part takes the re-fit only if its
-    agreement gains at least ``min_gain`` over the optimised motion's. ``labels``: label maps
-    [H, W] per frame in res.parts' ids 1.. (pipeline.rendered_labels: the optimised scene's;
-    fitted to the init's, the sensor cupboard's doors stayed 0.5-1.4 deg off). Only the frames
-    where at least ``min_share`` of those points face the camera take part (optimise/turned.py's
-    rule): fitted to the inner face that a door turned past ~80 deg shows, the front face's
-    points pulled the shipped sample's hinge 2 cm off by the board's thickness. Parts that kept
-    the init's motion (res.stats["init_motion"]) are left alone. The motions replaced are kept
-    in res.trained_parts: the Gaussians were trained under them, and render the label maps right
+    ``res`` (in place) to the capture's depth, from up to ``anchors`` frames (_anchor_frames)
+    whose label points (at most max_points) are each registered to the other frames: first the
+    axis position and joints with the direction held, then, with ``free_direction``, the
+    direction too from there; the second fit is taken unless its depth agreement
+    (initialise._depth_score with ``sigma``, per point and frame) is more than ``free_tol`` below
+    the first's (it vetoes a clear loss only: the agreement is nearly flat in the direction).
+    The anchors' axes are averaged (directions, and the lines' points nearest the first's), and
+    the joint values and position fitted once more at the first anchor with that direction held.
+    A part takes the re-fit only if its agreement there gains at least ``min_gain`` over the
+    optimised motion's. ``labels``: label maps [H, W] per frame in res.parts' ids 1..
+    (pipeline.rendered_labels: the optimised scene's; fitted to the init's, the sensor
+    cupboard's doors stayed 0.5-1.4 deg off). Only the frames where at least ``min_share`` of an
+    anchor's points face the camera take part (optimise/turned.py's rule): fitted to the inner
+    face that a door turned past ~80 deg shows, the front face's points pulled the shipped
+    sample's hinge 2 cm off by the board's thickness. Parts that kept the init's motion
+    (res.stats["init_motion"]) are left alone. The motions replaced are kept in
+    res.trained_parts: the Gaussians were trained under them, and render the label maps right
     only under them.
-    Returns {part id: {"shift_cm", "turn_deg", "score_before", "score_after", "score_held",
-    "score_free" (with free_direction), "kept"}}."""
+    Returns {part id: {"shift_cm", "turn_deg", "score_before", "score_after", "anchors": [frame,
+    ...], "anchor_turn_deg": [each anchor's axis from the mean], "free_taken": [bool per
+    anchor], "kept"}}."""
     from video2sim.icp import frame_cloud
-    from video2sim.initialise import _depth_score, mask_points
     from video2sim.metrics import axis_angle_deg
-    from video2sim.optimise.turned import facing_share
-    from video2sim.screw import apply
 
     c2w = cap.c2w_cv
     clouds = None
@@ -49,24 +58,29 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
     for k, pm in enumerate(res.parts, start=1):
         if pm.motion_type not in ("R", "RT") or k in res.stats.get("init_motion", []):
             continue
-        t = int(np.argmax([(lab == k).sum() for lab in labels]))
+        frames = _anchor_frames([(lab == k).sum() for lab in labels], pm.phi, anchors, min_area)
         if clouds is None:
             clouds = [frame_cloud(cap.depth(i), cap.K, c2w[i]) for i in range(cap.num_frames)]
-        src, src_n = mask_points(clouds[t], c2w[t], labels[t] == k)
-        if len(src) < min_points:
+        fits = []  # (anchor, motion, free taken)
+        for a in frames:
+            data = _anchor_data(a, labels[a] == k, pm, clouds, cap, min_share, max_points)
+            if len(data[0]) < min_points:
+                continue
+            held, score_held = _fit(pm, True, a, data, cap, sigma)  # the position first, the direction held
+            new, taken = held, False
+            if free_direction:  # then the direction too, from there
+                free, score_free = _fit(held, False, a, data, cap, sigma)
+                if score_free >= score_held - free_tol:
+                    new, taken = free, True
+            fits.append((a, new, taken))
+        if not fits:
             continue
-        back = np.linalg.inv(pm.transforms()[t])  # the label's points where the motion puts them at frame 0
-        src, src_n = apply(back, src), src_n @ back[:3, :3].T  # [P, 3], [P, 3]
-        # frames where that face is turned away show the part's other face, a board's thickness off: no say there
-        facing = facing_share(src, src_n, pm, c2w) >= min_share  # [N]
-        seen = [c if f else (c[0], c[1], np.zeros_like(c[2])) for c, f in zip(clouds, facing)]
-        before = _depth_score(src, src_n, pm.transforms(), seen, cap.K, c2w, sigma)
-        new, after = _fit(pm, True, src, src_n, seen, cap, sigma)  # the position first, the direction held
-        rec = {"score_held": after}
-        if free_direction:  # then the direction too, from there; taken unless the agreement drops by > free_tol
-            free, rec["score_free"] = _fit(new, False, src, src_n, seen, cap, sigma)
-            if rec["score_free"] >= after - free_tol:
-                new, after = free, rec["score_free"]
+        d, q = _mean_axis([f[1] for f in fits], pm.direction)
+        a0 = fits[0][0]
+        data = _anchor_data(a0, labels[a0] == k, pm, clouds, cap, min_share, max_points)
+        before = _score(pm, a0, data, cap, sigma)
+        start = type(pm)(pm.motion_type, d, q, pm.phi, pm.alpha, pm.pitch, pm.radius)
+        new, after = _fit(start, True, a0, data, cap, sigma)
         dq = new.point - pm.point
         shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction))
         kept = after >= before + min_gain
@@ -74,20 +88,78 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
             if getattr(res, "trained_parts", None) is None:
                 res.trained_parts = list(res.parts)
             res.parts[k - 1] = new
-        turn = axis_angle_deg(new.direction, pm.direction)
-        out[str(k)] = {"shift_cm": 100 * shift, "turn_deg": turn, "score_before": before, "score_after": after,
-                       **rec, "kept": bool(kept)}
+        out[str(k)] = {"shift_cm": 100 * shift, "turn_deg": axis_angle_deg(new.direction, pm.direction),
+                       "score_before": before, "score_after": after, "anchors": [f[0] for f in fits],
+                       "anchor_turn_deg": [axis_angle_deg(f[1].direction, d) for f in fits],
+                       "free_taken": [f[2] for f in fits], "kept": bool(kept)}
     return out
 
 
-def _fit(pm, fix_direction: bool, src: np.ndarray, src_n: np.ndarray, seen: list, cap, sigma: float) -> tuple:
-    """One re-fit of motion pm to the frames' depth ``seen`` from the part's frame-0 points src
-    [P, 3] / normals src_n [P, 3] -> (the re-fitted PartMotion, its depth agreement)."""
-    from video2sim.icp import refine_screw_joints
-    from video2sim.initialise import PartMotion, _depth_score
+def _anchor_frames(areas, phi: np.ndarray, n: int, min_area: float) -> list[int]:
+    """Up to n anchor frames of a part from its label areas [N] (pixels) and joint values phi [N]:
+    the largest label first, then frames whose label is at least min_area of the largest, spread
+    evenly over their joint values."""
+    areas = np.asarray(areas, float)
+    first = int(np.argmax(areas))
+    cand = np.flatnonzero(areas >= min_area * areas[first])
+    by_joint = cand[np.argsort(phi[cand], kind="stable")]
+    picks = [int(by_joint[int(round(f * (len(by_joint) - 1)))]) for f in np.linspace(0.0, 1.0, n)]
+    return list(dict.fromkeys([first] + picks))[:n]
 
-    d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, pm.direction, pm.point, pm.motion_type, pm.phi,
-                                                 pm.alpha, seen, cap.K, cap.c2w_cv, fix_direction=fix_direction)
+
+def _anchor_data(a: int, mask: np.ndarray, pm, clouds, cap, min_share: float, max_points: int) -> tuple:
+    """The anchor frame a's label points [P, 3] / normals [P, 3] (mask [H, W]) and the frames'
+    clouds, emptied where fewer than min_share of those points face the camera under pm."""
+    from video2sim.initialise import mask_points
+    from video2sim.optimise.turned import facing_share
+
+    src, src_n = mask_points(clouds[a], cap.c2w_cv[a], mask, max_pts=max_points)
+    if len(src) == 0:
+        return src, src_n, clouds
+    # frames where that face is turned away show the part's other face, a board's thickness off: no say there
+    facing = facing_share(src, src_n, _relative(pm, a), cap.c2w_cv) >= min_share  # [N]
+    seen = [c if f else (c[0], c[1], np.zeros_like(c[2])) for c, f in zip(clouds, facing)]
+    return src, src_n, seen
+
+
+def _relative(pm, a: int):
+    """pm with its joint values counted from frame a (the identity there): one axis, so the
+    motion from frame a to frame t is the screw by phi[t] - phi[a], alpha[t] - alpha[a]."""
+    return type(pm)(pm.motion_type, pm.direction, pm.point, pm.phi - pm.phi[a], pm.alpha - pm.alpha[a], pm.pitch,
+                    pm.radius)
+
+
+def _score(pm, a: int, data: tuple, cap, sigma: float) -> float:
+    from video2sim.initialise import _depth_score
+
+    src, src_n, seen = data
+    return _depth_score(src, src_n, _relative(pm, a).transforms(), seen, cap.K, cap.c2w_cv, sigma, ref=a)
+
+
+def _fit(pm, fix_direction: bool, a: int, data: tuple, cap, sigma: float) -> tuple:
+    """One re-fit of motion pm to the frames' depth from anchor frame a's points (data:
+    _anchor_data) -> (the re-fitted PartMotion, joint values from frame 0 again, its depth
+    agreement)."""
+    from video2sim.icp import refine_screw_joints
+    from video2sim.initialise import PartMotion
+
+    src, src_n, seen = data
+    rel = _relative(pm, a)
+    d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, rel.direction, rel.point, rel.motion_type, rel.phi,
+                                                 rel.alpha, seen, cap.K, cap.c2w_cv, fix_direction=fix_direction,
+                                                 ref=a)
+    phi, alpha = phi - phi[0], alpha - alpha[0]
     pitch = None if pm.pitch is None else float(phi @ alpha / (phi @ phi))  # helical: refitted to the new joints
     new = PartMotion(pm.motion_type, d, q, phi, alpha, pitch, pm.radius)
-    return new, _depth_score(src, src_n, new.transforms(), seen, cap.K, cap.c2w_cv, sigma)
+    return new, _score(new, a, data, cap, sigma)
+
+
+def _mean_axis(motions: list, ref_dir: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of several fits' axis lines: directions turned to agree with ref_dir [3] and
+    averaged; each line's point nearest the first line's point, averaged."""
+    ds = np.array([m.direction * np.sign(m.direction @ ref_dir) for m in motions])  # [A, 3]
+    d = ds.mean(axis=0)
+    d /= np.linalg.norm(d)
+    q0 = motions[0].point
+    qs = [m.point + ((q0 - m.point) @ m.direction) * m.direction for m in motions]
+    return d, np.mean(qs, axis=0)

@@ -11,7 +11,7 @@ import numpy as np
 from video2sim.capture import load_transforms
 from video2sim.initialise import PartMotion
 from video2sim.metrics import axis_angle_deg, line_distance
-from video2sim.optimise.polish import _anchor_frames, _relative, polish_axes
+from video2sim.optimise.polish import _anchor_frames, _mean_axis, _relative, polish_axes
 
 
 def _true_motion(cap_dir) -> PartMotion:
@@ -113,3 +113,53 @@ def test_anchor_frames_and_the_motion_relative_to_an_anchor():
             R = _relative(pm, a).transforms()
             for t in range(len(phi)):
                 assert np.abs(R[t] - M[t] @ np.linalg.inv(M[a])).max() < 1e-12
+
+
+def test_tilted_slides_come_back_toward_their_directions(synth_capture):
+    """Six drawers, 40 frames 160x120, sensor depth, the true labels. Each slide's direction is
+    tilted by 1.5 deg (a random way) and its travel made 3 % short. Re-fitted, every slide is
+    closer (measured 0.25-1.44 deg), their mean AE below 1.0 deg (0.69; a drawer front alone
+    does not fix the direction, the anchors where it is open show its sides) and the travel
+    within 2 mm (0.19-0.68). With the direction held it stays exactly where it was."""
+    cap_dir = synth_capture("drawer", frames=40, width=160, height=120, depth="sensor", seed=0)
+    cap = load_transforms(cap_dir)
+    labels = [cap.gt_mask(t) for t in range(cap.num_frames)]
+    gt = json.loads((cap_dir / "ground_truth.json").read_text())["parts"]
+    rng = np.random.default_rng(0)
+    tilted = []
+    for g in gt:
+        d = np.asarray(g["axis_direction"], float)
+        e = np.cross(d, rng.normal(size=3))
+        e /= np.linalg.norm(e)
+        tilt = np.cos(np.radians(1.5)) * d + np.sin(np.radians(1.5)) * e
+        tilted.append(PartMotion("T", tilt, np.asarray(g["axis_point"], float), np.zeros(cap.num_frames),
+                                 0.97 * np.asarray(g["translation"], float), None, 0.3))
+    res = SimpleNamespace(parts=list(tilted), kept=list(range(1, len(gt) + 1)), stats={})
+    out = polish_axes(cap, labels, res, min_gain=0.0, sigma=0.005)
+    ae = [axis_angle_deg(pm.direction, g["axis_direction"]) for pm, g in zip(res.parts, gt)]
+    travel = [np.abs(pm.alpha - np.asarray(g["translation"])).max() for pm, g in zip(res.parts, gt)]
+    assert all(v["kept"] for v in out.values()) and len(out) == len(gt), out
+    assert max(ae) < 1.5 and np.mean(ae) < 1.0, ae
+    assert max(travel) < 0.002, travel
+
+    res = SimpleNamespace(parts=list(tilted), kept=list(range(1, len(gt) + 1)), stats={})
+    polish_axes(cap, labels, res, min_gain=0.0, sigma=0.005, free_direction=False, anchors=2)
+    assert max(axis_angle_deg(a.direction, b.direction) for a, b in zip(res.parts, tilted)) < 1e-6
+
+
+def test_mean_axis_leaves_out_the_fits_farthest_off():
+    """_mean_axis of six hinge fits, two of them 2 and 3 deg off: the mean of the other four
+    (to 1e-9), and their points nearest the first kept one (in their order), averaged."""
+    d = np.array([0.0, 0.0, 1.0])
+    tilt = [0.1, -0.1, 0.05, 3.0, 0.0, -2.0]  # deg, about x
+    dirs = [np.array([0.0, -np.sin(np.radians(a)), np.cos(np.radians(a))]) for a in tilt]
+    dirs[1] = -dirs[1]  # a fit may come out reversed
+    pts = [np.array([0.1 * i, 0.0, 0.3 * i]) for i in range(6)]
+    motions = [PartMotion("R", u, q, np.zeros(3), np.zeros(3), None, 0.3) for u, q in zip(dirs, pts)]
+    got_d, got_q = _mean_axis(motions, d)
+    inliers = [0, 1, 2, 4]
+    want = np.mean([dirs[i] * np.sign(dirs[i] @ d) for i in inliers], axis=0)
+    assert np.abs(got_d - want / np.linalg.norm(want)).max() < 1e-9
+    q0 = pts[0]
+    want_q = np.mean([pts[i] + ((q0 - pts[i]) @ dirs[i]) * dirs[i] for i in inliers], axis=0)
+    assert np.abs(got_q - want_q).max() < 1e-9

@@ -82,8 +82,10 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
     the fitted axis by degrees and over-rotates the frames measured along it, and refining the
     axis with those joint values held keeps both. src [P, 3] / src_n [P, 3]: the part at
     frame 0. Returns (direction [3], point [3], phi [N], alpha [N], frames [list]: those whose
-    depth took part (at least min_assoc points associated)). With ``fix_direction`` (R / RT), the
-    direction is held and only the position (and the joint values) move."""
+    depth took part (at least min_assoc points associated)). With ``fix_direction``, the
+    direction is held and only the position (R / RT) and the joint values move. With ``ref``,
+    src is the part at that frame instead, and phi / alpha count from it (0 there): the frame
+    is left out and its joint values held."""
     d = np.asarray(direction, float) / np.linalg.norm(direction)
     q = np.asarray(point, float).copy()
     phi, alpha = np.asarray(phi, float).copy(), np.asarray(alpha, float).copy()
@@ -137,7 +139,7 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
             blocks.append(J)
             rs.append(r)
         J, r = np.concatenate(blocks), np.concatenate(rs)
-        if fix_direction and use_phi:
+        if fix_direction:
             J[:, :2] = 0.0  # the solves below then leave the direction's two parameters at 0
         w = 1.0 / np.maximum(1.0, np.abs(r) / hub)
         Jw = J * w[:, None]

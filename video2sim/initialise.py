@@ -258,7 +258,8 @@ def _depth_score(src: np.ndarray, src_n: np.ndarray, M: np.ndarray, clouds, K, c
     agrees and -2 where the frame sees through them; mean per point and frame. With ``sigma``
     (m), an agreeing point scores exp(-dz^2 / 2 sigma^2) instead of 1: the agreement tolerance
     (1.5 cm + 2 %) is wide, and within it a door over-rotated by 2 deg scored as well as the
-    true motion."""
+    true motion. With ``ref``, src is the part at that frame (M[ref] the identity), which is
+    left out instead of frame 0."""
     from video2sim.geometry import project
 
     total = 0.0

@@ -132,10 +132,12 @@ class OptimConfig:
     # one's. Where it took a tilted hinge back it scored from 9e-4 above to 1.8e-3 below (swivel_sensor_s0 seed 1,
     # three runs: refused at a tolerance of 1e-3, AE 2.37 deg; 6e-4 below, 1.00 deg; 1.8e-3 below, 0.08 deg); where
     # it tilted a right one 5.5e-3 to 6.5e-3 below (the laptop lid, three runs: 0.93 -> 1.17 deg)
-    polish_anchors: int = 6  # frames whose label points are each fitted, their axes averaged (polish.py). Offline,
-    # sensor bench pre-polish motions, 11 hinges: mean AE 1 anchor 0.37 deg, 4 anchors 0.20, 6 anchors 0.15
+    polish_anchors: int = 6  # frames whose label points are each fitted, their axes averaged (polish.py). Sensor
+    # bench (fast, seed 0, all 19 parts): mean AE 0.51 -> 0.27 deg, PE 0.17 -> 0.07 cm (11 hinges 0.41 -> 0.13 deg,
+    # 6 drawers 0.36 -> 0.12; seed 1, the 11 hinges, plain mean of the anchors: 0.14); slowest scene 152 -> 210 s
     polish_max_points: int = 4000  # label points per anchor (the old one-fit polish, same hinges: mean AE 0.50 deg
     # with 2000, 0.43 with 8000: each point carries its anchor's depth noise)
+    polish_slides: bool = True  # T parts too (direction and joint values; the sensor drawers 0.36 -> 0.12 deg)
     hold_fitted_slides: bool = True  # a T part whose direction the init fitted to its tracks' pixels (monocular
     # depth; slide_fit.py) keeps that direction here (not in the paper: the paper preset turns it off)
     # under monocular-like depth (the init's preprocess.depth_spread >= mono_spread; for_depth): every loss but

@@ -32,10 +32,12 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     if cfg.polish_axes:
         from video2sim.optimise.polish import polish_axes
 
+        fitted = {k for k, (i, pm) in enumerate(zip(res.kept, res.parts), start=1)  # slides fitted to their pixels
+                  if i in held and pm.motion_type == "T"}
         res.stats["polished"] = polish_axes(cap, res.labels, res, cfg.polish_min_gain, cfg.polish_sigma,
                                             cfg.turned_min_share, free_direction=cfg.polish_direction,
                                             free_tol=cfg.polish_free_tol, anchors=cfg.polish_anchors,
-                                            max_points=cfg.polish_max_points)
+                                            max_points=cfg.polish_max_points, slides=cfg.polish_slides, skip=fitted)
     return res
 
 

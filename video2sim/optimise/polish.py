@@ -1,11 +1,11 @@
-"""After the optimisation: each turning part's axis (direction and position) and joint values
-re-fitted to the observed depth (not in the paper).
+"""After the optimisation: each moving part's axis (direction, and position for a hinge) and
+joint values re-fitted to the observed depth (not in the paper).
 
 The photometric losses pin a hinge's direction only to about a degree, and leave its surface,
 and with it the axis line, free to slide along the viewing rays: the optimised Gaussians of the
 sensor bench's parts sit 1-2 cm behind the depth they started on (laptop lid median +1.8 cm),
 the axis lines came out 0.5-2 cm from the truth where the initialisation's, fitted to depth,
-were 0.03-0.9 cm off, and the directions 0.2-2.2 deg off.
+were 0.03-0.9 cm off, and the directions 0.2-2.2 deg off; the drawers' slides 0.2-0.6 deg.
 
 Here the part's dense label points of one frame (its anchor) are registered to every other
 frame's depth (icp.refine_screw_joints, point-to-plane) under the motion relative to the
@@ -13,11 +13,12 @@ anchor, from the optimised motion: first with its direction held, then free. The
 where the anchor's depth put them: carried to frame 0 by the motion being corrected, as this
 module did at first, they took that motion's error along (the sensor laptop lid's free fit
 stayed 1.1-1.4 deg off from a 0.9 deg start; 0.15 anchored). One anchor's fit is still 0.1-0.9
-deg off (label borders, the anchor frame's own depth noise), differently for each anchor, so the
-fit is made from several anchors spread over the joint range and their axes are averaged.
-Offline, from the sensor bench's pre-polish motions (fast, seed 0, 11 hinges): mean AE with one
-anchor at frame 0 (the old polish) 0.50 deg, one anchored at the largest label 0.37, the mean of
-four anchors 0.20, of six 0.15."""
+deg off (label borders, the anchor frame's own depth noise; a slide's now and then 1-2.6 deg),
+differently for each anchor, so the fit is made from several anchors spread over the joint
+range and their axes averaged, leaving out the farthest third. Offline, from the sensor
+bench's pre-polish motions (fast, seed 0, 11 hinges): mean AE with one anchor at frame 0 (the
+old polish) 0.50 deg, one anchored at the largest label 0.37, the plain mean of four anchors
+0.20, of six 0.15. In the pipeline: see OptimConfig.polish_anchors."""
 
 from __future__ import annotations
 
@@ -26,16 +27,19 @@ import numpy as np
 
 def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: float, min_share: float = 0.5,
                 min_points: int = 100, free_direction: bool = True, free_tol: float = 2.5e-3, anchors: int = 6,
-                max_points: int = 4000, min_area: float = 0.5) -> dict:
-    """Re-fit the axis and joint values of every retained R / RT part of the optimiser's result
-    ``res`` (in place) to the capture's depth, from up to ``anchors`` frames (_anchor_frames)
+                max_points: int = 4000, min_area: float = 0.5, slides: bool = True, skip=()) -> dict:
+    """Re-fit the axis and joint values of every retained R / RT part (and, with ``slides``, T
+    part) of the optimiser's result ``res`` (in place) to the capture's depth, but those in
+    ``skip`` (ids 1..), from up to ``anchors`` frames (_anchor_frames)
     whose label points (at most max_points) are each registered to the other frames: first the
     axis position and joints with the direction held, then, with ``free_direction``, the
     direction too from there; the second fit is taken unless its depth agreement
     (initialise._depth_score with ``sigma``, per point and frame) is more than ``free_tol`` below
     the first's (it vetoes a clear loss only: the agreement is nearly flat in the direction).
-    The anchors' axes are averaged (directions, and the lines' points nearest the first's), and
-    the joint values and position fitted once more at the first anchor with that direction held.
+    The anchors' axes are averaged (_mean_axis: a trimmed mean), and the joint values and
+    position fitted once more at the first anchor with that direction held. A slide's
+    direction, fitted to a drawer front alone, is ill-posed (point-to-plane sees the slide,
+    not the direction); the anchors where it is open show its sides as well.
     A part takes the re-fit only if its agreement there gains at least ``min_gain`` over the
     optimised motion's. ``labels``: label maps [H, W] per frame in res.parts' ids 1..
     (pipeline.rendered_labels: the optimised scene's; fitted to the init's, the sensor
@@ -56,9 +60,11 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
     clouds = None
     out = {}
     for k, pm in enumerate(res.parts, start=1):
-        if pm.motion_type not in ("R", "RT") or k in res.stats.get("init_motion", []):
+        turning = pm.motion_type in ("R", "RT")
+        if not (turning or slides) or k in skip or k in res.stats.get("init_motion", []):
             continue
-        frames = _anchor_frames([(lab == k).sum() for lab in labels], pm.phi, anchors, min_area)
+        frames = _anchor_frames([(lab == k).sum() for lab in labels], pm.phi if turning else pm.alpha, anchors,
+                                min_area)
         if clouds is None:
             clouds = [frame_cloud(cap.depth(i), cap.K, c2w[i]) for i in range(cap.num_frames)]
         fits = []  # (anchor, motion, free taken)
@@ -82,7 +88,7 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
         start = type(pm)(pm.motion_type, d, q, pm.phi, pm.alpha, pm.pitch, pm.radius)
         new, after = _fit(start, True, a0, data, cap, sigma)
         dq = new.point - pm.point
-        shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction))
+        shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction)) if turning else 0.0
         kept = after >= before + min_gain
         if kept:
             if getattr(res, "trained_parts", None) is None:
@@ -154,12 +160,20 @@ def _fit(pm, fix_direction: bool, a: int, data: tuple, cap, sigma: float) -> tup
     return new, _score(new, a, data, cap, sigma)
 
 
-def _mean_axis(motions: list, ref_dir: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean of several fits' axis lines: directions turned to agree with ref_dir [3] and
-    averaged; each line's point nearest the first line's point, averaged."""
+def _mean_axis(motions: list, ref_dir: np.ndarray, trim: float = 1 / 3) -> tuple[np.ndarray, np.ndarray]:
+    """Trimmed mean of several fits' axis lines: directions turned to agree with ref_dir [3] and
+    averaged, then averaged again without the ``trim`` share farthest from that mean (one
+    anchor's fit now and then lands 1-2.6 deg off: offline, 6 anchors, sensor bench, mean AE of
+    9 hinges 0.18 -> 0.15 deg, of 6 drawers 0.24 -> 0.12); the kept lines' points nearest the
+    first kept one's, averaged (a slide's point means nothing)."""
+    from video2sim.metrics import axis_angle_deg
+
     ds = np.array([m.direction * np.sign(m.direction @ ref_dir) for m in motions])  # [A, 3]
     d = ds.mean(axis=0)
     d /= np.linalg.norm(d)
-    q0 = motions[0].point
-    qs = [m.point + ((q0 - m.point) @ m.direction) * m.direction for m in motions]
+    keep = np.sort(np.argsort([axis_angle_deg(x, d) for x in ds], kind="stable")[: len(ds) - int(trim * len(ds))])
+    d = ds[keep].mean(axis=0)
+    d /= np.linalg.norm(d)
+    q0 = motions[keep[0]].point
+    qs = [motions[i].point + ((q0 - motions[i].point) @ motions[i].direction) * motions[i].direction for i in keep]
     return d, np.mean(qs, axis=0)

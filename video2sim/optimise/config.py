@@ -134,7 +134,7 @@ class OptimConfig:
     # it tilted a right one 5.5e-3 to 6.5e-3 below (the laptop lid, three runs: 0.93 -> 1.17 deg)
     polish_anchors: int = 6  # frames whose label points are each fitted, their axes averaged (polish.py). Sensor
     # bench (fast, seed 0, all 19 parts): mean AE 0.51 -> 0.27 deg, PE 0.17 -> 0.07 cm (11 hinges 0.41 -> 0.13 deg,
-    # 6 drawers 0.36 -> 0.12; seed 1, the 11 hinges, plain mean of the anchors: 0.14); slowest scene 152 -> 210 s
+    # 6 drawers 0.36 -> 0.12; seed 1: 0.29 deg, PE 0.09 cm); slowest scene 152 -> 210 s (seed 1: 227 s, fridge)
     polish_max_points: int = 4000  # label points per anchor (the old one-fit polish, same hinges: mean AE 0.50 deg
     # with 2000, 0.43 with 8000: each point carries its anchor's depth noise)
     polish_slides: bool = True  # T parts too (direction and joint values; the sensor drawers 0.36 -> 0.12 deg)

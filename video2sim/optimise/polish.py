@@ -144,8 +144,8 @@ def _score(pm, a: int, data: tuple, cap, sigma: float) -> float:
 
 def _fit(pm, fix_direction: bool, a: int, data: tuple, cap, sigma: float) -> tuple:
     """One re-fit of motion pm to the frames' depth from anchor frame a's points (data:
-    _anchor_data) -> (the re-fitted PartMotion, joint values from frame 0 again, its depth
-    agreement)."""
+    _anchor_data) -> (the re-fitted PartMotion, its joint values counted from frame 0 again,
+    and its depth agreement at the anchor)."""
     from video2sim.icp import refine_screw_joints
     from video2sim.initialise import PartMotion
 

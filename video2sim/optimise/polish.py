@@ -22,6 +22,8 @@ old polish) 0.50 deg, one anchored at the largest label 0.37, the plain mean of 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 
@@ -67,7 +69,7 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
                                 min_area)
         if clouds is None:
             clouds = [frame_cloud(cap.depth(i), cap.K, c2w[i]) for i in range(cap.num_frames)]
-        fits = []  # (anchor, motion, free taken)
+        fits = []  # (anchor, its data, motion, free taken)
         for a in frames:
             data = _anchor_data(a, labels[a] == k, pm, clouds, cap, min_share, max_points)
             if len(data[0]) < min_points:
@@ -78,15 +80,13 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
                 free, score_free = _fit(held, False, a, data, cap, sigma)
                 if score_free >= score_held - free_tol:
                     new, taken = free, True
-            fits.append((a, new, taken))
+            fits.append((a, data, new, taken))
         if not fits:
             continue
-        d, q = _mean_axis([f[1] for f in fits], pm.direction)
-        a0 = fits[0][0]
-        data = _anchor_data(a0, labels[a0] == k, pm, clouds, cap, min_share, max_points)
+        d, q = _mean_axis([f[2] for f in fits], pm.direction)
+        a0, data = fits[0][:2]
         before = _score(pm, a0, data, cap, sigma)
-        start = type(pm)(pm.motion_type, d, q, pm.phi, pm.alpha, pm.pitch, pm.radius)
-        new, after = _fit(start, True, a0, data, cap, sigma)
+        new, after = _fit(replace(pm, direction=d, point=q), True, a0, data, cap, sigma)
         dq = new.point - pm.point
         shift = float(np.linalg.norm(dq - (dq @ pm.direction) * pm.direction)) if turning else 0.0
         kept = after >= before + min_gain
@@ -96,8 +96,8 @@ def polish_axes(cap, labels: list[np.ndarray], res, min_gain: float, sigma: floa
             res.parts[k - 1] = new
         out[str(k)] = {"shift_cm": 100 * shift, "turn_deg": axis_angle_deg(new.direction, pm.direction),
                        "score_before": before, "score_after": after, "anchors": [f[0] for f in fits],
-                       "anchor_turn_deg": [axis_angle_deg(f[1].direction, d) for f in fits],
-                       "free_taken": [f[2] for f in fits], "kept": bool(kept)}
+                       "anchor_turn_deg": [axis_angle_deg(f[2].direction, d) for f in fits],
+                       "free_taken": [f[3] for f in fits], "kept": bool(kept)}
     return out
 
 
@@ -131,8 +131,7 @@ def _anchor_data(a: int, mask: np.ndarray, pm, clouds, cap, min_share: float, ma
 def _relative(pm, a: int):
     """pm with its joint values counted from frame a (the identity there): one axis, so the
     motion from frame a to frame t is the screw by phi[t] - phi[a], alpha[t] - alpha[a]."""
-    return type(pm)(pm.motion_type, pm.direction, pm.point, pm.phi - pm.phi[a], pm.alpha - pm.alpha[a], pm.pitch,
-                    pm.radius)
+    return replace(pm, phi=pm.phi - pm.phi[a], alpha=pm.alpha - pm.alpha[a])
 
 
 def _score(pm, a: int, data: tuple, cap, sigma: float) -> float:
@@ -147,7 +146,6 @@ def _fit(pm, fix_direction: bool, a: int, data: tuple, cap, sigma: float) -> tup
     _anchor_data) -> (the re-fitted PartMotion, its joint values counted from frame 0 again,
     and its depth agreement at the anchor)."""
     from video2sim.icp import refine_screw_joints
-    from video2sim.initialise import PartMotion
 
     src, src_n, seen = data
     rel = _relative(pm, a)
@@ -156,7 +154,7 @@ def _fit(pm, fix_direction: bool, a: int, data: tuple, cap, sigma: float) -> tup
                                                  ref=a)
     phi, alpha = phi - phi[0], alpha - alpha[0]
     pitch = None if pm.pitch is None else float(phi @ alpha / (phi @ phi))  # helical: refitted to the new joints
-    new = PartMotion(pm.motion_type, d, q, phi, alpha, pitch, pm.radius)
+    new = replace(pm, direction=d, point=q, phi=phi, alpha=alpha, pitch=pitch)
     return new, _score(new, a, data, cap, sigma)
 
 

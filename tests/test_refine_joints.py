@@ -43,3 +43,39 @@ def test_tilted_door_axis_and_its_joint_values_are_refined_together(synth_captur
     err = np.degrees(np.abs(phi1 - phi_true)[seen])
     assert np.median(err) < 1.5  # from 12 % too large: 4.2 deg
     assert axis_angle_deg(d_held, d_true) > 2.5  # held joint values keep the axis off
+
+
+def test_transform_jacobian_matches_residual_differences():
+    """The closed-form Jacobian columns (icp._transform_jacobian) against the point-to-plane
+    residuals evaluated at the stepped transforms: the residual is linear in the transform, so
+    they agree to rounding (1e-10); one-sided steps of a joint value, the slide and the axis
+    point give the central-difference derivative of the residual to 1e-5 (the step's
+    second-order term)."""
+    from video2sim.geometry import screw_transform
+    from video2sim.icp import _transform_jacobian
+    from video2sim.screw import apply
+
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(200, 3))
+    nt = rng.normal(size=(200, 3))
+    nt /= np.linalg.norm(nt, axis=1, keepdims=True)
+    tgt = rng.normal(size=(200, 3))
+    d, q = np.array([0.2, 0.9, 0.1]), np.array([0.3, -0.2, 1.0])
+    T0 = screw_transform(d, q, 0.4, 0.05)
+
+    def r(T):
+        return np.einsum("ij,ij->i", apply(T, src) - tgt, nt)
+
+    dT = rng.normal(size=(5, 4, 4))
+    dT[:, 3] = 0.0
+    cols = _transform_jacobian(src, nt, dT)
+    ref = np.stack([r(T0 + dT[k]) - r(T0) for k in range(5)], 1)
+    assert cols.shape == (200, 5)
+    assert np.abs(cols - ref).max() < 1e-10
+
+    h = 1e-6  # one-sided steps of a joint value, the slide and the axis point, as the refinement takes them
+    for p1, a1, q1 in [(0.4 + h, 0.05, q), (0.4, 0.05 + h, q), (0.4, 0.05, q + [h, 0, 0])]:
+        col = _transform_jacobian(src, nt, ((screw_transform(d, q1, p1, a1) - T0) / h)[None])[:, 0]
+        p0, a0, q0 = 0.8 - p1, 0.1 - a1, 2 * q - q1
+        central = (r(screw_transform(d, q1, p1, a1)) - r(screw_transform(d, q0, p0, a0))) / (2 * h)
+        assert np.abs(col - central).max() < 1e-5

@@ -57,6 +57,15 @@ def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
     return m, P[y[idx], x[idx]], N[y[idx], x[idx]]
 
 
+def _transform_jacobian(src: np.ndarray, nt: np.ndarray, dT: np.ndarray) -> np.ndarray:
+    """Point-to-plane residual columns for transform changes: the residual
+    r = n . (T src - tgt) is linear in T, so a parameter step that changes T by dT [K, 4, 4]
+    changes r by n . (dT src) exactly. src [p, 3] (associated points, frame 0), nt [p, 3]
+    (target normals) -> [p, K]. Replaces one full residual evaluation per parameter."""
+    outer = (nt[:, :, None] * src[:, None, :]).reshape(len(src), 9)  # [p, 9]: n_i src_j
+    return outer @ dT[:, :3, :3].reshape(len(dT), 9).T + nt @ dT[:, :3, 3].T
+
+
 def refine_screw(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, phi: np.ndarray,
                  alpha: np.ndarray, clouds, K, c2w, rounds: int = 3, max_dist: float = 0.03):
     """Refine one screw axis, joint values phi / alpha [N] held fixed, against every frame's
@@ -95,14 +104,12 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
     nj = (int(use_phi) + int(use_alpha)) if free_joints else 0  # per-frame parameters
     a = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
 
-    def residuals(dv, qv, t, ph, al, assoc=None):
+    def residuals(dv, qv, t, ph, al, assoc=None):  # -> (r [p], assoc)
         T = screw_transform(dv, qv, ph, al)
-        Q = apply(T, src)
-        nQ = src_n @ T[:3, :3].T
         if assoc is None:
-            assoc = _assoc(Q, nQ, clouds[t], K, c2w[t], max_dist)
+            assoc = _assoc(apply(T, src), src_n @ T[:3, :3].T, clouds[t], K, c2w[t], max_dist)
         m, tgt, nt = assoc
-        return np.einsum("ij,ij->i", Q[m] - tgt, nt), assoc
+        return np.einsum("ij,ij->i", apply(T, src[m]) - tgt, nt), assoc
 
     eps = 1e-5
     frames: list[int] = []
@@ -122,33 +129,38 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
         frames = [t for t in moved if len(base[t][0]) >= (min_assoc if free_joints else 1)]
         if not frames or sum(len(base[t][0]) for t in frames) < 10:
             break
-        blocks, rs = [], []
+        r = np.concatenate([base[t][0] for t in frames])  # [sum p]
+        w = 1.0 / np.maximum(1.0, np.abs(r) / hub)  # Huber weights
+        ncol = na + nj * len(frames)
+        H, g = np.zeros((ncol, ncol)), np.zeros(ncol)  # normal equations, filled frame by frame
+        Jw_axis = []  # axis-only columns, for the plain Gauss-Newton solve
+        start = 0
         for i, t in enumerate(frames):
-            r, assoc = base[t]
-            J = np.zeros((len(r), na + nj * len(frames)))
+            ri, (m, _, nt) = base[t]
+            wi = w[start:start + len(ri)]
+            start += len(ri)
+            T0 = screw_transform(d, q, phi[t], alpha[t])
+            moves = []  # the transforms one parameter step eps away: axis parameters, then this frame's joint values
             for k in range(na):
                 p = np.zeros(4)
                 p[k] = eps
-                J[:, k] = (residuals(*axis_of(p), t, phi[t], alpha[t], assoc)[0] - r) / eps
-            c = na + nj * i
+                moves.append(screw_transform(*axis_of(p), phi[t], alpha[t]))
             if nj and use_phi:
-                J[:, c] = (residuals(d, q, t, phi[t] + eps, alpha[t], assoc)[0] - r) / eps
-                c += 1
+                moves.append(screw_transform(d, q, phi[t] + eps, alpha[t]))
             if nj and use_alpha:
-                J[:, c] = (residuals(d, q, t, phi[t], alpha[t] + eps, assoc)[0] - r) / eps
-            blocks.append(J)
-            rs.append(r)
-        J, r = np.concatenate(blocks), np.concatenate(rs)
-        if fix_direction:
-            J[:, :2] = 0.0  # the solves below then leave the direction's two parameters at 0
-        w = 1.0 / np.maximum(1.0, np.abs(r) / hub)
-        Jw = J * w[:, None]
-        H = Jw.T @ Jw
+                moves.append(screw_transform(d, q, phi[t], alpha[t] + eps))
+            Cw = _transform_jacobian(src[m], nt, (np.stack(moves) - T0) / eps) * wi[:, None]  # [p, na + nj]
+            if fix_direction:
+                Cw[:, :2] = 0.0  # the solves below then leave the direction's two parameters at 0
+            cols = np.r_[0:na, na + nj * i:na + nj * (i + 1)]
+            H[np.ix_(cols, cols)] += Cw.T @ Cw
+            g[cols] += Cw.T @ (ri * wi)
+            Jw_axis.append(Cw[:, :na])
         if free_joints:  # a frame whose depth barely constrains its joint value stays put
             H += 1e-3 * np.diag(np.diag(H) + 1e-9)
-            step = -np.linalg.solve(H, Jw.T @ (r * w))
+            step = -np.linalg.solve(H, g)
         else:  # axis only: plain Gauss-Newton, as refine_screw always did
-            step = np.linalg.lstsq(Jw, -r * w, rcond=None)[0]
+            step = np.linalg.lstsq(np.concatenate(Jw_axis), -r * w, rcond=None)[0]
 
         def stepped(factor):
             p = np.zeros(4)

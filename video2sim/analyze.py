@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +15,9 @@ from video2sim.atomic import write_atomically
 from video2sim.capture import Capture, write_label_map
 from video2sim.errors import UserError
 from video2sim.flow import make_flow
+from video2sim.hinges import HingeConfig, check_hinges
 from video2sim.geometry import GL_TO_CV
+from video2sim.screw import apply
 from video2sim.initialise import (
     AxisConfig,
     PartMotion,
@@ -43,6 +45,7 @@ class InitConfig:
     axis: AxisConfig = field(default_factory=AxisConfig)
     small: SmallPartConfig = field(default_factory=SmallPartConfig)  # the small-part path (video2sim/small_parts.py)
     slide: SlideFitConfig = field(default_factory=SlideFitConfig)  # T directions from the tracks' pixels (slide_fit.py)
+    hinges: HingeConfig = field(default_factory=HingeConfig)  # turning parts tested against their label's edges (hinges.py)
     flow_model: str | None = None
     # camera poses (video2sim/poses.py): estimated when the capture has none or when asked; then
     # pose_rounds - 1 re-estimations with the found moving parts (dilated) masked out, each
@@ -112,6 +115,19 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
     lab0 = grow_labels(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
     labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress), images)
+    hinge_info = {}
+    if cfg.hinges.enabled:  # a door whose tracks slid: its label's edges as hinges (hinges.py)
+        motions, hinge_info = check_hinges(motions, labels, clouds, cap.K, c2w, cfg.hinges, cfg.axis.phi_min,
+                                           lambda it: _progress(it, "edge hinges", progress))
+        if any(v["replaced"] for v in hinge_info.values()):  # the labels followed the old motion: redo them
+            Ms = [pm.transforms() for pm in motions]
+            for k, f in enumerate(found):  # a reversed-pass part's points were carried to frame 0 by the old motion
+                if hinge_info.get(str(k + 1), {}).get("replaced") and f.ref != 0:
+                    found[k] = replace(f, motion=motions[k], X0=apply(np.linalg.inv(Ms[k][f.ref]), f.Xt[:, f.ref]))
+            lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
+            lab0 = grow_labels(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
+            labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg,
+                                  lambda it: _progress(it, "segmentation", progress), images)
     # after the labels: they test each frame's depth, and the slides fitted to the pixels no longer agree with
     # monocular depth there (drawer_mono_s1 with the labels from them: 2 of 5 drawers lost, IoU 0.87 -> 0.29)
     slides, spread = _fit_slides(found, motions, depths, cap.K, c2w, cfg.slide)
@@ -119,7 +135,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
               "total_s": t_seg - t0}
-    pre = {"depth_alignment": align, "depth_spread": spread, "slide_fit": slides}
+    pre = {"depth_alignment": align, "depth_spread": spread, "slide_fit": slides, "edge_hinges": hinge_info}
     return InitResult(motions, labels, timing, track_out, pre, np.asarray(c2w))
 
 

@@ -35,6 +35,7 @@ class HingeConfig:
     span_deg: float = 15.0  # joint search per frame around the previous frame's value
     same_deg: float = 5.0  # a hinge this close to the current axis (and same_cm to its line) is not tried
     same_cm: float = 3.0
+    polish_rounds: int = 1  # joint values searched again near their values on the refined hinge, then refined again
 
 
 def edge_hinges(pts: np.ndarray, q: float = 0.02) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -80,7 +81,7 @@ def check_hinges(motions: list, labels: list[np.ndarray], clouds, K, c2w, cfg: H
     and {part id: {"anchor", "score_current", "score_refined", "scores": [per hinge tried],
     "replaced"}}."""
     from video2sim.icp import refine_screw_joints
-    from video2sim.initialise import _depth_score, _orient, mask_points
+    from video2sim.initialise import _depth_score, _orient, _search_joint, mask_points
     from video2sim.metrics import axis_angle_deg
     from video2sim.optimise.polish import _relative
 
@@ -113,6 +114,17 @@ def check_hinges(motions: list, labels: list[np.ndarray], clouds, K, c2w, cfg: H
             phi = _search_hinge(src, src_n, d, q, a, n, clouds, K, c2w, np.radians(cfg.span_deg))
             m = refined(d, q, "R", phi, np.zeros(n))
             s = score(m)
+            for _ in range(cfg.polish_rounds):  # the search held values short of the turn: again, near them, on the refined axis
+                phi = m.phi.copy()
+                for t in range(n):
+                    if t != a:
+                        _search_joint(src, src_n, m.direction, m.point, "R", phi, np.zeros(n), t, t, clouds, K, c2w,
+                                      span=(np.radians(3.0), 0.01), steps=13, min_gain=0.02)
+                m2 = refined(m.direction, m.point, "R", phi, np.zeros(n))
+                s2 = score(m2)
+                if s2 <= s:
+                    break
+                m, s = m2, s2
             scores.append(s)
             if s > bar and np.abs(m.phi).max() >= phi_min and (best is None or s > best[0]):
                 best = (s, m)

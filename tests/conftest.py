@@ -30,3 +30,23 @@ def synth_capture(tmp_path_factory):
         return cache[key]
 
     return make
+
+
+@pytest.fixture(scope="session")
+def door30(synth_capture):
+    """The small door capture (30 frames 160x120, sensor depth, seed 0) with its ground-truth
+    hinge: namespace(cap, gt, d [3], q [3], phi [N], clouds [N] of icp.frame_cloud)."""
+    import json
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from video2sim.capture import load_transforms
+    from video2sim.icp import frame_cloud
+
+    cap_dir = synth_capture("door", frames=30, width=160, height=120, depth="sensor", seed=0)
+    cap = load_transforms(cap_dir)
+    gt = json.loads((cap_dir / "ground_truth.json").read_text())["parts"][0]
+    clouds = [frame_cloud(cap.depth(i), cap.K, cap.c2w_cv[i]) for i in range(cap.num_frames)]
+    return SimpleNamespace(cap=cap, gt=gt, d=np.array(gt["axis_direction"]), q=np.array(gt["axis_point"]),
+                           phi=np.array(gt["rotation"]), clouds=clouds)

@@ -1,14 +1,11 @@
 """Edge-hinge hypotheses (hinges.py): a door whose motion came out about a wrong axis is put
 back on the hinge along one of its label's edges; a door already on its hinge is left alone."""
 
-import json
 
 import numpy as np
 
-from video2sim.capture import load_transforms
 from video2sim.geometry import rotation_about
 from video2sim.hinges import HingeConfig, check_hinges, edge_hinges
-from video2sim.icp import frame_cloud
 from video2sim.initialise import PartMotion
 from video2sim.metrics import axis_angle_deg
 
@@ -44,19 +41,14 @@ def test_edge_hinges_are_the_borders_of_a_rectangle():
         assert min(max(off(x, d, q), off(y, d, q)) for d, q in lines) < 0.025
 
 
-def test_a_door_on_a_wrong_axis_is_put_back_on_its_hinge(synth_capture):
+def test_a_door_on_a_wrong_axis_is_put_back_on_its_hinge(door30):
     """Door, 30 frames 160x120, sensor depth, its ground-truth labels. Given an RT motion about
     an axis 25 deg off and 30 cm away with random-walk joint values (what the fridge_mono_s1
     right door's sliding tracks gave; refined against depth from there it stays 23 deg off),
     the check replaces it with R about the hinge: AE < 1.5 deg, PE < 2 cm (measured
     0.48 deg, 0.1 cm). Given the true motion, nothing is replaced."""
-    cap_dir = synth_capture("door", frames=30, width=160, height=120, depth="sensor", seed=0)
-    cap = load_transforms(cap_dir)
-    gt = json.loads((cap_dir / "ground_truth.json").read_text())["parts"][0]
-    d_true, q_true = np.array(gt["axis_direction"]), np.array(gt["axis_point"])
-    phi_true = np.array(gt["rotation"])
+    cap, gt, d_true, q_true, phi_true, clouds = door30.cap, door30.gt, door30.d, door30.q, door30.phi, door30.clouds
     n = cap.num_frames
-    clouds = [frame_cloud(cap.depth(i), cap.K, cap.c2w_cv[i]) for i in range(n)]
     labels = [(cap.gt_mask(i) == gt["id"]).astype(np.int32) for i in range(n)]
     tilt = np.cross(d_true, [1.0, 0.0, 0.0])
     d_bad = rotation_about(tilt / np.linalg.norm(tilt), np.radians(25.0)) @ d_true

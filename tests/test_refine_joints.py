@@ -2,30 +2,23 @@
 axis tilted by tracks that slide on its plain face is brought back, where refining the axis
 with the tilted axis' joint values held is not."""
 
-import json
 
 import numpy as np
 
-from video2sim.capture import load_transforms
 from video2sim.geometry import rotation_about
-from video2sim.icp import frame_cloud, refine_screw, refine_screw_joints
+from video2sim.icp import refine_screw, refine_screw_joints
 from video2sim.initialise import mask_points
 from video2sim.metrics import axis_angle_deg
 
 
-def test_tilted_door_axis_and_its_joint_values_are_refined_together(synth_capture):
+def test_tilted_door_axis_and_its_joint_values_are_refined_together(door30):
     """Door, 30 frames 160x120, sensor depth, given poses. Start: the true axis tilted by 6 deg
     (about the horizontal line in the door's plane, as sliding tracks tilt it on the fridge) and
     joint values 12 % too large (what frames searched along a tilted axis give). Measured here:
     refined together AE 6.0 -> 0.31 deg and median joint error 4.2 -> 0.65 deg (23 frames took
     part; residual scale 7.9 mm); the axis alone with the joint values held AE 6.0 -> 3.8 deg."""
-    cap_dir = synth_capture("door", frames=30, width=160, height=120, depth="sensor", seed=0)
-    cap = load_transforms(cap_dir)
-    gt = json.loads((cap_dir / "ground_truth.json").read_text())["parts"][0]
-    d_true, q_true = np.array(gt["axis_direction"]), np.array(gt["axis_point"])
-    phi_true = np.array(gt["rotation"])
+    cap, gt, d_true, q_true, phi_true, clouds = door30.cap, door30.gt, door30.d, door30.q, door30.phi, door30.clouds
     n = cap.num_frames
-    clouds = [frame_cloud(cap.depth(i), cap.K, cap.c2w_cv[i]) for i in range(n)]
     src, src_n = mask_points(clouds[0], cap.c2w_cv[0], cap.gt_mask(0) == gt["id"])
 
     normal = src_n.mean(0)

@@ -35,7 +35,8 @@ class HingeConfig:
     span_deg: float = 15.0  # joint search per frame around the previous frame's value
     same_deg: float = 5.0  # a hinge this close to the current axis (and same_cm to its line) is not tried
     same_cm: float = 3.0
-    polish_rounds: int = 1  # joint values searched again near their values on the refined hinge, then refined again
+    polish_rounds: int = 1  # joint values searched again near their values on the refined hinge, then refined again,
+    polish_reach: float = 0.15  # for a hinge whose score is within this of the bar (it raised the test door's by 0.06)
 
 
 def edge_hinges(pts: np.ndarray, q: float = 0.02) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -114,7 +115,8 @@ def check_hinges(motions: list, labels: list[np.ndarray], clouds, K, c2w, cfg: H
             phi = _search_hinge(src, src_n, d, q, a, n, clouds, K, c2w, np.radians(cfg.span_deg))
             m = refined(d, q, "R", phi, np.zeros(n))
             s = score(m)
-            for _ in range(cfg.polish_rounds):  # the search held values short of the turn: again, near them, on the refined axis
+            for _ in range(cfg.polish_rounds if s > bar - cfg.polish_reach else 0):
+                # the search held values short of the turn: again, near them, on the refined axis
                 phi = m.phi.copy()
                 for t in range(n):
                     if t != a:

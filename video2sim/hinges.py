@@ -84,7 +84,6 @@ def check_hinges(motions: list, labels: list[np.ndarray], clouds, K, c2w, cfg: H
     from video2sim.icp import refine_screw_joints
     from video2sim.initialise import _depth_score, _orient, _search_joint, mask_points
     from video2sim.metrics import axis_angle_deg
-    from video2sim.optimise.polish import _relative
 
     out, info = list(motions), {}
     n = len(labels)
@@ -104,7 +103,8 @@ def check_hinges(motions: list, labels: list[np.ndarray], clouds, K, c2w, cfg: H
             d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w, ref=a)
             return replace(pm, motion_type=mt, direction=d, point=q, phi=phi, alpha=alpha, pitch=None)
 
-        rel = _relative(pm, a)
+        rel = replace(pm, phi=pm.phi - pm.phi[a], alpha=pm.alpha - pm.alpha[a])  # counted from frame a (one axis)
+        # (as optimise/polish._relative, not imported: that package pulls in torch, which the init does not need)
         s_cur = score(rel)
         s_ref = score(refined(rel.direction, rel.point, pm.motion_type, rel.phi, rel.alpha))
         bar = max(s_cur, s_ref) + cfg.min_gain

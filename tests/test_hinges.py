@@ -7,16 +7,7 @@ import numpy as np
 from video2sim.geometry import rotation_about
 from video2sim.hinges import HingeConfig, check_hinges, edge_hinges
 from video2sim.initialise import PartMotion
-from video2sim.metrics import axis_angle_deg
-
-
-def _line_gap(d1, q1, d2, q2) -> float:
-    """Distance between two (nearly parallel) axis lines, m."""
-    c = np.cross(d1, d2)
-    w = np.asarray(q2, float) - np.asarray(q1, float)
-    if np.linalg.norm(c) < 1e-9:
-        return float(np.linalg.norm(np.cross(w, d1)) / np.linalg.norm(d1))
-    return float(abs(w @ c) / np.linalg.norm(c))
+from video2sim.metrics import axis_angle_deg, line_distance
 
 
 def test_edge_hinges_are_the_borders_of_a_rectangle():
@@ -62,7 +53,7 @@ def test_a_door_on_a_wrong_axis_is_put_back_on_its_hinge(door30):
     assert info["1"]["replaced"]
     assert fixed.motion_type == "R" and np.allclose(fixed.alpha, 0.0)
     assert axis_angle_deg(fixed.direction, d_true) < 1.5
-    assert 100 * _line_gap(fixed.direction, fixed.point, d_true, q_true) < 2.0
+    assert 100 * line_distance(fixed.point, fixed.direction, q_true, d_true) < 2.0
     assert np.degrees(np.median(np.abs(fixed.phi - phi_true))) < 2.0
 
     (kept,), info = check_hinges([good], labels, clouds, cap.K, cap.c2w_cv, cfg, phi_min=0.05 * np.pi)

@@ -15,9 +15,8 @@ from video2sim.atomic import write_atomically
 from video2sim.capture import Capture, write_label_map
 from video2sim.errors import UserError
 from video2sim.flow import make_flow
-from video2sim.hinges import HingeConfig, check_hinges
 from video2sim.geometry import GL_TO_CV
-from video2sim.screw import apply
+from video2sim.hinges import HingeConfig, check_hinges
 from video2sim.initialise import (
     AxisConfig,
     PartMotion,
@@ -25,6 +24,7 @@ from video2sim.initialise import (
     mask_points,
     refit_dense,
 )
+from video2sim.screw import apply
 from video2sim.segment import (
     SegConfig,
     frame_labels,
@@ -112,9 +112,15 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     motions = [refit_dense(f.motion, *mask_points(clouds[f.ref], c2w[f.ref], labs[f.ref] == k), f.ref, clouds, cap.K, c2w)
                for k, f in enumerate(found, start=1)]
     Ms = [pm.transforms() for pm in motions]
-    lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
-    lab0 = grow_labels(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
-    labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress), images)
+
+    def label_all(Ms):  # frame 0 near the parts' tracks, grown, then every frame
+        X0s = [f.X0 for f in found]
+        lab0 = frame_labels(0, X0s, Ms, depths, cap.K, c2w, cfg.seg, textures)
+        lab0 = grow_labels(lab0, X0s, Ms, depths, cap.K, c2w, cfg.seg, textures)
+        return label_frames(lab0, X0s, Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress),
+                            images)
+
+    labels = label_all(Ms)
     hinge_info = {}
     if cfg.hinges.enabled:  # a door whose tracks slid: its label's edges as hinges (hinges.py)
         motions, hinge_info = check_hinges(motions, labels, clouds, cap.K, c2w, cfg.hinges, cfg.axis.phi_min,
@@ -124,10 +130,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
             for k, f in enumerate(found):  # a reversed-pass part's points were carried to frame 0 by the old motion
                 if hinge_info.get(str(k + 1), {}).get("replaced") and f.ref != 0:
                     found[k] = replace(f, motion=motions[k], X0=apply(np.linalg.inv(Ms[k][f.ref]), f.Xt[:, f.ref]))
-            lab0 = frame_labels(0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
-            lab0 = grow_labels(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg, textures)
-            labels = label_frames(lab0, [f.X0 for f in found], Ms, depths, cap.K, c2w, cfg.seg,
-                                  lambda it: _progress(it, "segmentation", progress), images)
+            labels = label_all(Ms)
     # after the labels: they test each frame's depth, and the slides fitted to the pixels no longer agree with
     # monocular depth there (drawer_mono_s1 with the labels from them: 2 of 5 drawers lost, IoU 0.87 -> 0.29)
     slides, spread = _fit_slides(found, motions, depths, cap.K, c2w, cfg.slide)

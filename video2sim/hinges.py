@@ -14,14 +14,18 @@ that of the current motion, refined the same way, by ``min_gain``: offline on th
 bench's 14 R / RT parts, the right hinge came within 0.01-0.03 of a correctly found door's
 refined motion, and beat the fridge's lost right door by 0.16 (AE 23.7 -> 1.9 deg). Slides
 are left alone: under monocular depth a drawer's own motion scores low (its slide values
-come from the tracks' pixels, slide_fit.py) and a hinge turning it a few degrees scored
-0.1-0.4 above it."""
+come from the tracks' pixels, slide_fit.py); offline, a hinge beat one mono drawer's motion
+by 0.45, and the flat door's by 0.1 while turning it only 1-3 deg."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
 import numpy as np
+
+from video2sim.icp import refine_screw_joints
+from video2sim.initialise import _depth_score, _orient, _search_joint, mask_points
+from video2sim.metrics import axis_angle_deg, line_distance
 
 
 @dataclass
@@ -52,20 +56,9 @@ def edge_hinges(pts: np.ndarray, q: float = 0.02) -> list[tuple[np.ndarray, np.n
     return out
 
 
-def _line_gap_cm(d1, q1, d2, q2) -> float:
-    """Distance between two lines in cm (parallel: point to line)."""
-    c = np.cross(d1, d2)
-    w = np.asarray(q2) - np.asarray(q1)
-    if np.linalg.norm(c) < 1e-6:
-        return 100.0 * float(np.linalg.norm(np.cross(w, d1)) / np.linalg.norm(d1))
-    return 100.0 * float(abs(w @ c) / np.linalg.norm(c))
-
-
 def _search_hinge(src, src_n, d, q, a: int, n: int, clouds, K, c2w, span: float) -> np.ndarray:
     """Joint values [N] of a turn about (d, q) from frame a (0 there), each frame searched near
     its neighbour's, outward from a."""
-    from video2sim.initialise import _search_joint
-
     phi, alpha = np.zeros(n), np.zeros(n)
     for t in range(a + 1, n):
         _search_joint(src, src_n, d, q, "R", phi, alpha, t, t - 1, clouds, K, c2w, span=(span, 0.04))
@@ -81,10 +74,6 @@ def check_hinges(motions: list, labels: list[np.ndarray], clouds, K, c2w, cfg: H
     (a replaced one is R about the winning hinge, joint values from frame 0, opening positive)
     and {part id: {"anchor", "score_current", "score_refined", "scores": [per hinge tried],
     "replaced"}}."""
-    from video2sim.icp import refine_screw_joints
-    from video2sim.initialise import _depth_score, _orient, _search_joint, mask_points
-    from video2sim.metrics import axis_angle_deg
-
     out, info = list(motions), {}
     n = len(labels)
     for k, pm in progress(list(enumerate(motions, start=1))):
@@ -103,14 +92,14 @@ def check_hinges(motions: list, labels: list[np.ndarray], clouds, K, c2w, cfg: H
             d, q, phi, alpha, _, _ = refine_screw_joints(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w, ref=a)
             return replace(pm, motion_type=mt, direction=d, point=q, phi=phi, alpha=alpha, pitch=None)
 
-        rel = replace(pm, phi=pm.phi - pm.phi[a], alpha=pm.alpha - pm.alpha[a])  # counted from frame a (one axis)
-        # (as optimise/polish._relative, not imported: that package pulls in torch, which the init does not need)
+        rel = pm.relative_to(a)
         s_cur = score(rel)
         s_ref = score(refined(rel.direction, rel.point, pm.motion_type, rel.phi, rel.alpha))
         bar = max(s_cur, s_ref) + cfg.min_gain
         best, scores = None, []
         for d, q in edge_hinges(src, cfg.edge_quantile):
-            if axis_angle_deg(d, pm.direction) < cfg.same_deg and _line_gap_cm(d, q, pm.direction, pm.point) < cfg.same_cm:
+            if (axis_angle_deg(d, pm.direction) < cfg.same_deg
+                    and 100.0 * line_distance(q, d, pm.point, pm.direction) < cfg.same_cm):
                 continue  # the current axis, refined above
             phi = _search_hinge(src, src_n, d, q, a, n, clouds, K, c2w, np.radians(cfg.span_deg))
             m = refined(d, q, "R", phi, np.zeros(n))

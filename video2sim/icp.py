@@ -133,7 +133,7 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
         w = 1.0 / np.maximum(1.0, np.abs(r) / hub)  # Huber weights
         ncol = na + nj * len(frames)
         H, g = np.zeros((ncol, ncol)), np.zeros(ncol)  # normal equations, filled frame by frame
-        Jw_axis = []  # axis-only columns, for the plain Gauss-Newton solve
+        Jw_axis = []  # axis-only columns, for the plain Gauss-Newton solve (without free joints)
         start = 0
         for i, t in enumerate(frames):
             ri, (m, _, nt) = base[t]
@@ -155,7 +155,8 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
             cols = np.r_[0:na, na + nj * i:na + nj * (i + 1)]
             H[np.ix_(cols, cols)] += Cw.T @ Cw
             g[cols] += Cw.T @ (ri * wi)
-            Jw_axis.append(Cw[:, :na])
+            if not free_joints:
+                Jw_axis.append(Cw[:, :na])
         if free_joints:  # a frame whose depth barely constrains its joint value stays put
             H += 1e-3 * np.diag(np.diag(H) + 1e-9)
             step = -np.linalg.solve(H, g)

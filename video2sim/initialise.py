@@ -8,7 +8,7 @@ per-frame joint values, the motion type by the paper's rule, and the pitch of RT
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -61,6 +61,12 @@ class PartMotion:
     def transforms(self) -> np.ndarray:
         """[N, 4, 4] part transform from frame 0 to each frame."""
         return np.stack([screw_transform(self.direction, self.point, p, a) for p, a in zip(self.phi, self.alpha)])
+
+    def relative_to(self, a: int) -> "PartMotion":
+        """This motion with its joint values counted from frame a (the identity there): one
+        axis, so the motion from frame a to frame t is the screw by phi[t] - phi[a],
+        alpha[t] - alpha[a]."""
+        return replace(self, phi=self.phi - self.phi[a], alpha=self.alpha - self.alpha[a])
 
     def as_json(self, part_id: int, mask_pixels: int) -> dict:
         mt = self.motion_type or "RT"

@@ -129,9 +129,8 @@ def _anchor_data(a: int, mask: np.ndarray, pm, clouds, cap, min_share: float, ma
 
 
 def _relative(pm, a: int):
-    """pm with its joint values counted from frame a (the identity there): one axis, so the
-    motion from frame a to frame t is the screw by phi[t] - phi[a], alpha[t] - alpha[a]."""
-    return replace(pm, phi=pm.phi - pm.phi[a], alpha=pm.alpha - pm.alpha[a])
+    """pm with its joint values counted from frame a (PartMotion.relative_to)."""
+    return pm.relative_to(a)
 
 
 def _score(pm, a: int, data: tuple, cap, sigma: float) -> float:

@@ -78,3 +78,21 @@ def test_a_drawer_opened_while_its_neighbour_is_shut_is_not_merged_into_it():
         counts = np.bincount(lab[g.tracks], minlength=3)
         assert counts.max() >= 0.9 * len(g.tracks), mixed  # no group holds both drawers
     assert {int(np.bincount(lab[g.tracks]).argmax()) for g in groups if len(g.tracks) >= 100} == {0, 1}, mixed
+
+
+def test_row_quantile_equals_numpy_quantile_per_row():
+    """segment.row_quantile (one sort for all rows) gives np.quantile of each row's valid
+    entries to the bit, at the quantiles group_rigid uses and the ends, and inf for a row
+    with no valid entry."""
+    from video2sim.segment import row_quantile
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2000, 61))
+    ok = rng.random(x.shape) < 0.5
+    ok[3] = False
+    ok[4] = False
+    ok[4, 5] = True  # one valid entry
+    x[~ok] = np.nan
+    for q in (0.0, 0.3, 0.75, 0.9, 1.0):
+        ref = np.array([np.quantile(r[o], q) if o.any() else np.inf for r, o in zip(x, ok)])
+        np.testing.assert_array_equal(row_quantile(x, ok, q), ref)

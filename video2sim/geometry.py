@@ -88,6 +88,20 @@ def screw_transform(direction, point, phi: float, alpha: float) -> np.ndarray:
     return T
 
 
+def screw_transforms(direction, point, phi, alpha) -> np.ndarray:
+    """screw_transform for many joint values at once: phi, alpha [C] -> [C, 4, 4]."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    q = np.asarray(point, dtype=np.float64)
+    phi, alpha = np.broadcast_arrays(np.asarray(phi, np.float64), np.asarray(alpha, np.float64))
+    kx = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+    R = np.eye(3) + np.sin(phi)[:, None, None] * kx + (1 - np.cos(phi))[:, None, None] * (kx @ kx)  # [C, 3, 3]
+    T = np.tile(np.eye(4), (len(phi), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = q - R @ q + alpha[:, None] * d
+    return T
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0), roll: float = 0.0) -> np.ndarray:
     """Camera-to-world [4, 4] in OpenCV axes looking from ``eye`` at ``target``."""
     z = np.asarray(target, float) - np.asarray(eye, float)

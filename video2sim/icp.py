@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from video2sim.geometry import backproject, project, screw_transform
+from video2sim.geometry import backproject, project, screw_transform, screw_transforms
 from video2sim.screw import apply
 
 
@@ -23,7 +23,7 @@ def depth_normals(points: np.ndarray) -> np.ndarray:
 
 def frame_cloud(depth: np.ndarray, K: np.ndarray, c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World points [H, W, 3], normals [H, W, 3] and validity [H, W] of one frame."""
-    P = backproject(depth, K, c2w)
+    P = np.ascontiguousarray(backproject(depth, K, c2w))  # contiguous: _assoc looks pixels up by flat index
     N = depth_normals(P)
     valid = depth > 0
     v = valid.copy()
@@ -34,27 +34,33 @@ def frame_cloud(depth: np.ndarray, K: np.ndarray, c2w: np.ndarray) -> tuple[np.n
     return P, N, v
 
 
-def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float):
+def _assoc(Q: np.ndarray, nQ: np.ndarray, cloud, K, c2w, max_dist: float, w2c: np.ndarray | None = None):
     """Projective association: transformed points Q [P, 3] with normals nQ [P, 3] -> the
     frame's surface point and normal at their pixel, kept where visible, front-facing and
-    within max_dist in depth. Returns (mask [P], target points [p, 3], normals [p, 3])."""
+    within max_dist in depth. w2c: inv(c2w), when the caller has it. Returns (mask [P],
+    target points [p, 3], normals [p, 3])."""
     P, N, valid = cloud
     h, w = valid.shape
-    uv, z = project(Q, K, c2w)
-    x = np.floor(uv[:, 0]).astype(int)
-    y = np.floor(uv[:, 1]).astype(int)
-    m = (z > 0) & (x >= 0) & (x < w) & (y >= 0) & (y < h)
-    idx = np.flatnonzero(m)
-    m[idx] = valid[y[idx], x[idx]]
-    idx = np.flatnonzero(m)
-    tgt = P[y[idx], x[idx]]
-    cam = c2w[:3, 3]
-    facing = np.einsum("ij,ij->i", nQ[idx], cam - Q[idx]) > 0
-    close = np.abs(np.einsum("ij,ij->i", tgt - Q[idx], (Q[idx] - cam) / np.linalg.norm(Q[idx] - cam, axis=1, keepdims=True))) < max_dist
+    if w2c is None:
+        w2c = np.linalg.inv(c2w)
+    pc = Q @ w2c[:3, :3].T + w2c[:3, 3]  # [P, 3] camera coordinates
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.floor(K[0, 0] * pc[:, 0] / z + K[0, 2])
+        y = np.floor(K[1, 1] * pc[:, 1] / z + K[1, 2])
+    idx = np.flatnonzero((z > 0) & (x >= 0) & (x < w) & (y >= 0) & (y < h))
+    lin = y[idx].astype(np.intp) * w + x[idx].astype(np.intp)  # flat pixel index: one take per array
+    ok = valid.reshape(-1)[lin]
+    idx, lin = idx[ok], lin[ok]
+    tgt = P.reshape(-1, 3)[lin]
+    Qi = Q[idx]
+    ray = Qi - c2w[:3, 3]  # camera -> point
+    facing = np.einsum("ij,ij->i", nQ[idx], ray) < 0
+    close = np.abs(np.einsum("ij,ij->i", tgt - Qi, ray)) < max_dist * np.sqrt(np.einsum("ij,ij->i", ray, ray))
     keep = facing & close
-    m[idx[~keep]] = False
-    idx = idx[keep]
-    return m, P[y[idx], x[idx]], N[y[idx], x[idx]]
+    m = np.zeros(len(Q), bool)
+    m[idx[keep]] = True
+    return m, tgt[keep], N.reshape(-1, 3)[lin[keep]]
 
 
 def _transform_jacobian(src: np.ndarray, nt: np.ndarray, dT: np.ndarray) -> np.ndarray:
@@ -104,10 +110,11 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
     nj = (int(use_phi) + int(use_alpha)) if free_joints else 0  # per-frame parameters
     a = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
 
-    def residuals(dv, qv, t, ph, al, assoc=None):  # -> (r [p], assoc)
-        T = screw_transform(dv, qv, ph, al)
+    w2c = np.linalg.inv(np.asarray(c2w))  # [N, 4, 4]
+
+    def residuals(T, t, assoc=None):  # frame t's part transform T [4, 4] -> (r [p], assoc)
         if assoc is None:
-            assoc = _assoc(apply(T, src), src_n @ T[:3, :3].T, clouds[t], K, c2w[t], max_dist)
+            assoc = _assoc(apply(T, src), src_n @ T[:3, :3].T, clouds[t], K, c2w[t], max_dist, w2c[t])
         m, tgt, nt = assoc
         return np.einsum("ij,ij->i", apply(T, src[m]) - tgt, nt), assoc
 
@@ -125,10 +132,26 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
             return dv / np.linalg.norm(dv), q + p[2] * e1 + p[3] * e2
 
         moved = [t for t in range(n) if t != ref and (abs(phi[t] - phi[ref]) > 0.05 or abs(alpha[t] - alpha[ref]) > 0.01)]
-        base = {t: residuals(d, q, t, phi[t], alpha[t]) for t in moved}
+        if not moved:
+            break
+        T_moved = screw_transforms(d, q, phi[moved], alpha[moved])  # [M, 4, 4]
+        base = {t: residuals(T_moved[i], t) for i, t in enumerate(moved)}
         frames = [t for t in moved if len(base[t][0]) >= (min_assoc if free_joints else 1)]
         if not frames or sum(len(base[t][0]) for t in frames) < 10:
             break
+        fr = np.array(frames)
+        # per frame, the transforms one parameter step eps away: axis parameters, then the frame's joint values
+        moves = []
+        for k in range(na):
+            p = np.zeros(4)
+            p[k] = eps
+            moves.append(screw_transforms(*axis_of(p), phi[fr], alpha[fr]))
+        if nj and use_phi:
+            moves.append(screw_transforms(d, q, phi[fr] + eps, alpha[fr]))
+        if nj and use_alpha:
+            moves.append(screw_transforms(d, q, phi[fr], alpha[fr] + eps))
+        T0 = T_moved[[moved.index(t) for t in frames]]  # [F, 4, 4]
+        dT = (np.stack(moves, 1) - T0[:, None]) / eps  # [F, na + nj, 4, 4]
         r = np.concatenate([base[t][0] for t in frames])  # [sum p]
         w = 1.0 / np.maximum(1.0, np.abs(r) / hub)  # Huber weights
         ncol = na + nj * len(frames)
@@ -139,17 +162,7 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
             ri, (m, _, nt) = base[t]
             wi = w[start:start + len(ri)]
             start += len(ri)
-            T0 = screw_transform(d, q, phi[t], alpha[t])
-            moves = []  # the transforms one parameter step eps away: axis parameters, then this frame's joint values
-            for k in range(na):
-                p = np.zeros(4)
-                p[k] = eps
-                moves.append(screw_transform(*axis_of(p), phi[t], alpha[t]))
-            if nj and use_phi:
-                moves.append(screw_transform(d, q, phi[t] + eps, alpha[t]))
-            if nj and use_alpha:
-                moves.append(screw_transform(d, q, phi[t], alpha[t] + eps))
-            Cw = _transform_jacobian(src[m], nt, (np.stack(moves) - T0) / eps) * wi[:, None]  # [p, na + nj]
+            Cw = _transform_jacobian(src[m], nt, dT[i]) * wi[:, None]  # [p, na + nj]
             if fix_direction:
                 Cw[:, :2] = 0.0  # the solves below then leave the direction's two parameters at 0
             cols = np.r_[0:na, na + nj * i:na + nj * (i + 1)]
@@ -179,7 +192,8 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
 
         def cost(cand):  # Huber cost on this round's associations
             dv, qv, ph, al = cand
-            e = np.abs(np.concatenate([residuals(dv, qv, t, ph[t], al[t], base[t][1])[0] for t in frames]))
+            Ts = screw_transforms(dv, qv, ph[fr], al[fr])
+            e = np.abs(np.concatenate([residuals(Ts[i], t, base[t][1])[0] for i, t in enumerate(frames)]))
             return float(np.where(e < hub, 0.5 * e ** 2, hub * (e - 0.5 * hub)).sum())
 
         if free_joints:  # the linearised step undershoots while far off (the Huber weights cut the big residuals): try it doubled
@@ -190,6 +204,42 @@ def refine_screw_joints(src: np.ndarray, src_n: np.ndarray, direction, point, ki
         if np.abs(step[:na]).max() < tol:
             break
     return d, q, phi, alpha, frames, scale
+
+
+def search_scores(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, cands: np.ndarray,
+                  depth: np.ndarray, K, c2w, solid: bool = False, tol_abs: float = 0.015, tol_rel: float = 0.02,
+                  batch_points: int = 2_000_000) -> np.ndarray:
+    """joint_search's score of each candidate joint value cands [C, 1 or 2] ([phi], [alpha]
+    or [phi, alpha]) in one frame (depth [H, W], camera c2w): the part's frame-0 points
+    src [P, 3] (normals src_n [P, 3]) carried there, +1 per front-facing point the depth
+    agrees with, -2 per point the frame sees through, over P. All candidates at once as
+    [C, P] arrays, batch_points points at a time (~50 MB per batch). -> [C]"""
+    h, w = depth.shape
+    w2c = np.linalg.inv(c2w)
+    out = []
+    step = max(1, batch_points // max(1, len(src)))
+    for i in range(0, len(cands), step):
+        c = cands[i:i + step]
+        phi = c[:, 0] if kind in ("R", "RT") else np.zeros(len(c))
+        alpha = c[:, -1] if kind in ("T", "RT") else np.zeros(len(c))
+        M = w2c[None] @ screw_transforms(direction, point, phi, alpha)  # [C, 4, 4]: frame 0 -> this camera
+        pc = src @ M[:, :3, :3].transpose(0, 2, 1) + M[:, None, :3, 3]  # [C, P, 3] camera coordinates
+        nc = src_n @ M[:, :3, :3].transpose(0, 2, 1)  # [C, P, 3]
+        z = pc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.floor(K[0, 0] * pc[..., 0] / z + K[0, 2])
+            v = np.floor(K[1, 1] * pc[..., 1] / z + K[1, 2])
+        inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        front = inside & (np.einsum("cpi,cpi->cp", nc, -pc) > 0)  # facing the camera (at the origin)
+        ok = inside if solid else front.copy()
+        d = np.zeros(z.shape)
+        d[ok] = depth[v[ok].astype(int), u[ok].astype(int)]
+        ok &= d > 0
+        tol = tol_abs + tol_rel * z
+        agree = ok & front & (np.abs(d - z) < tol)
+        through = ok & (d > z + tol)
+        out.append((agree.sum(1) - 2.0 * through.sum(1)) / len(src))
+    return np.concatenate(out)
 
 
 def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, x_prev, depth: np.ndarray, K, c2w,
@@ -206,30 +256,9 @@ def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
     otherwise a pose that turns the part away from the camera is never contradicted.
     Returns (x, best score per point)."""
     x_prev = np.atleast_1d(np.asarray(x_prev, float))
-    h, w = depth.shape
-    cam = c2w[:3, 3]
 
-    def score(cands: np.ndarray) -> np.ndarray:  # cands [C, len(x)]
-        out = np.zeros(len(cands))
-        for i, x in enumerate(cands):
-            phi = x[0] if kind in ("R", "RT") else 0.0
-            alpha = x[-1] if kind in ("T", "RT") else 0.0
-            T = screw_transform(direction, point, phi, alpha)
-            Q = apply(T, src)
-            nQ = src_n @ T[:3, :3].T
-            uv, z = project(Q, K, c2w)
-            px = np.floor(uv).astype(int)
-            inside = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
-            front = inside & (np.einsum("ij,ij->i", nQ, cam - Q) > 0)
-            ok = inside if solid else front
-            d = np.zeros(len(Q))
-            d[ok] = depth[px[ok, 1], px[ok, 0]]
-            ok &= d > 0
-            tol = tol_abs + tol_rel * z
-            agree = ok & front & (np.abs(d - z) < tol)
-            through = ok & (d > z + tol)
-            out[i] = (agree.sum() - 2.0 * through.sum()) / len(Q)
-        return out
+    def score(cands: np.ndarray) -> np.ndarray:  # cands [C, len(x)] -> [C]
+        return search_scores(src, src_n, direction, point, kind, cands, depth, K, c2w, solid, tol_abs, tol_rel)
 
     def grid(centre, half, n):
         axes = []

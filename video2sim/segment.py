@@ -99,6 +99,24 @@ def moving_candidates(tr: Tracks, z0: np.ndarray, cfg: SegConfig, evidence: np.n
     return big.sum(1) >= cfg.cand_min_frames
 
 
+def row_quantile(x: np.ndarray, ok: np.ndarray, q: float) -> np.ndarray:
+    """np.quantile (linear interpolation) of each row of x [R, C] over its entries where
+    ok [R, C], inf for a row with none: all rows at once (one sort) instead of a quantile call
+    per row (140 000 calls, 20 s of the fridge's init). -> [R]"""
+    k = ok.sum(1)  # [R]
+    srt = np.sort(np.where(ok, x, np.inf), axis=1)  # the valid entries first, in order
+    pos = (np.maximum(k, 1) - 1) * q
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, np.maximum(k - 1, 0))
+    rows = np.arange(len(x))
+    a, b = srt[rows, lo], srt[rows, hi]
+    frac = pos - lo
+    with np.errstate(invalid="ignore"):  # numpy's own lerp, so the values are np.quantile's to the bit
+        out = np.where(frac >= 0.5, b - (b - a) * (1 - frac), a + (b - a) * frac)
+        out = np.where(frac > 0, out, a)
+    return np.where(k > 0, out, np.inf)
+
+
 def _per_frame_transforms(tr: Tracks, idx: np.ndarray, thr: np.ndarray, rng, max_step_deg: float = 20.0,
                           max_step_m: float = 0.15, min_frac: float = 0.1) -> dict:
     """Kabsch per frame over the group's tracks valid there (RANSAC-robust). The run stops at
@@ -200,7 +218,7 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
             ok = np.isfinite(res)
             # a high quantile, not the median: parts that move at other times (drawers of one
             # cabinet) must not ride along with the group's majority
-            med = np.array([np.quantile(r[o], cfg.member_quantile) if o.any() else np.inf for r, o in zip(res, ok)])
+            med = row_quantile(res, ok, cfg.member_quantile)
             # evidence: frames where the hypothesis moves the track and the track follows
             follows = ((res < thr[left, None]) & moved & ok).sum(1)
             broken = (np.nan_to_num(res, nan=0.0) > 2.0 * thr[left, None] + cfg.broken_rel * shift).sum(1)
@@ -300,7 +318,7 @@ def _sample_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
     y = np.floor(uv[:, 1]).astype(int)
     ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
     out = np.full(len(uv), np.nan, np.float32)
-    out[ok] = depth[y[ok], x[ok]]
+    out[ok] = depth.reshape(-1)[y[ok] * w + x[ok]]  # a flat index: one take
     out[out == 0] = np.nan
     return out
 

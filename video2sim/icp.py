@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from video2sim.geometry import backproject, project, screw_transform, screw_transforms
+from video2sim.geometry import backproject, screw_transforms
 from video2sim.screw import apply
 
 

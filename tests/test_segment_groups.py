@@ -96,3 +96,47 @@ def test_row_quantile_equals_numpy_quantile_per_row():
     for q in (0.0, 0.3, 0.75, 0.9, 1.0):
         ref = np.array([np.quantile(r[o], q) if o.any() else np.inf for r, o in zip(x, ok)])
         np.testing.assert_array_equal(row_quantile(x, ok, q), ref)
+
+
+def test_a_static_patch_moved_by_its_depth_error_is_set_aside_by_its_epipolar_lines():
+    """A sideways-moving camera over a static floor patch whose depth is off along the view
+    by up to 9 % (monocular-like: its 3D tracks shift by up to 22 cm, rigidly) and a drawer
+    sliding 25 cm in frames 30-50; the pixel tracks are exact plus 0.1 px noise. Without the
+    poses the patch comes out as a moving group (the premise); with them
+    (segment.epipolar_distance, _static_like) it is set aside and the drawer kept. The
+    static tracks keep to their epipolar lines (median < 0.3 px), the drawer's leave them
+    (median over its moving frames > 3 px)."""
+    from video2sim.geometry import look_at, project
+    from video2sim.segment import epipolar_distance
+
+    rng = np.random.default_rng(7)
+    n = 60
+    t = np.arange(n)
+    K = np.array([[200.0, 0, 128], [0, 200.0, 96], [0, 0, 1]])
+    c2w = np.stack([look_at(np.array([-0.6 + 1.2 * i / (n - 1), -1.0, 1.2]), np.array([0.0, 1.5, 0.4])) for i in t])
+    floor = np.column_stack([rng.uniform(0.3, 0.6, 300), rng.uniform(1.0, 1.3, 300), np.zeros(300)])
+    drawer = _slab(rng, [-0.3, 1.5, 0.4], 300)
+    slide = 0.25 * np.clip((t - 30) / 20, 0, 1)
+    err = 0.09 * np.sin(np.pi * t / (n - 1))  # the floor's depth error, a fraction of its distance
+    ray = floor.mean(0) - c2w[:, :3, 3]  # [N, 3] camera -> patch centre
+    xyz_floor = floor[:, None] + (err * np.linalg.norm(ray, axis=1))[None, :, None] * (ray / np.linalg.norm(ray, axis=1, keepdims=True))[None]
+    xyz_drawer = drawer[:, None] + np.array([0.0, -1.0, 0.0]) * slide[None, :, None]
+    xyz = np.concatenate([xyz_floor, xyz_drawer])  # [600, N, 3]
+    true = np.concatenate([np.repeat(floor[:, None], n, 1), xyz_drawer])
+    uv = np.stack([project(true[:, i], K, c2w[i])[0] for i in t], 1) + rng.normal(0, 0.1, (600, n, 2))
+    tr = Tracks(uv, xyz + rng.normal(0, 0.002, xyz.shape), np.zeros(600, int))
+    lab = np.repeat([0, 1], 300)
+    z0 = project(true[:, 0], K, c2w[0])[1]
+    assert np.abs(xyz_floor - floor[:, None]).max() > 0.15  # the patch "moves"
+
+    epi = epipolar_distance(tr, K, c2w)
+    assert np.median(epi[lab == 0]) < 0.3
+    assert np.median(epi[lab == 1][:, 35:]) > 3.0
+
+    cand = np.ones(600, bool)
+    plain = group_rigid(tr, cand, z0, SegConfig())
+    assert any(np.bincount(lab[g.tracks], minlength=2)[0] >= 100 for g in plain)  # the patch as a moving group
+    groups = group_rigid(tr, cand, z0, SegConfig(), K=K, c2w=c2w)
+    counts = [np.bincount(lab[g.tracks], minlength=2).tolist() for g in groups]
+    assert all(c[0] < 30 for c in counts), counts  # no group of the static patch
+    assert any(c[1] >= 270 for c in counts), counts  # the drawer, whole

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from video2sim.geometry import screw_transform
+from video2sim.geometry import screw_transform, screw_transforms
 from video2sim.screw import (
     apply,
     fit_axis_to_transforms,
@@ -60,7 +60,7 @@ class PartMotion:
 
     def transforms(self) -> np.ndarray:
         """[N, 4, 4] part transform from frame 0 to each frame."""
-        return np.stack([screw_transform(self.direction, self.point, p, a) for p, a in zip(self.phi, self.alpha)])
+        return screw_transforms(self.direction, self.point, self.phi, self.alpha)
 
     def relative_to(self, a: int) -> "PartMotion":
         """This motion with its joint values counted from frame a (the identity there): one
@@ -395,7 +395,7 @@ def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = Tr
         z0 = depth_at(dps[0], tr.uv[:, 0])
         cand = moving_candidates(tr, z0, cfg.seg, free_space_evidence(tr, dps, K, cw, cfg.seg))
         found: list[tuple[PartMotion, np.ndarray, dict]] = []
-        for g in group_rigid(tr, cand, z0, cfg.seg):
+        for g in group_rigid(tr, cand, z0, cfg.seg, K=K, c2w=cw):
             if len(g.T) < 3:
                 continue
             Ts = [g.T] + list(g.alt_T)

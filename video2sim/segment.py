@@ -39,6 +39,12 @@ class SegConfig:
     broken_rel: float = 0.1  # ... plus this fraction of the motion's displacement there
     hyp_check_frames: int = 10  # frames a RANSAC hypothesis' inliers must also follow it in (0: only its own frame)
     max_groups: int = 12
+    static_epi_px: float = 0.5  # a group whose tracks, in the frames its motion moves them most, keep to the
+    # static scene's epipolar lines (median distance, px) is static: its 3D "motion" is the depth's error
+    # (segment._static_like). Forward passes of 7 mono and 2 sensor bench scenes (256x192): static groups
+    # 0.06-2.1 px (8 of 11 below 0.5), parts 0.81-25 px (the fridge's freezer 0.81, the sensor swivel seat 1.13:
+    # turns about a vertical axis move along a sideways camera's epipolar lines)
+    max_static_groups: int = 12  # static groups group_rigid sets aside before it stops
     hyp_frames: int = 12  # frames each pixel is checked against
     frame0_all_frames: bool = True  # frame 0's pixels are checked against every frame
     depth_abs: float = 0.015  # depth agreement, m
@@ -174,9 +180,59 @@ def _consistent_over_time(tr: Tracks, pick: np.ndarray, inl: np.ndarray, thr: np
     return inl[(follow.sum(1) >= need) & (ok.sum(1) >= 2) & (broken <= cfg.max_broken_frames)]
 
 
-def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, seed: int = 0) -> list[Group]:
-    """Sequential RANSAC: peel off the largest rigidly moving group of candidates, repeat."""
+def epipolar_distance(tr: Tracks, K: np.ndarray, c2w: np.ndarray) -> np.ndarray:
+    """Pixel distance [M, N] of each track's position at frame t from the epipolar line of its
+    frame-0 position, under the camera poses c2w [N, 4, 4] (OpenCV axes): what a static point's
+    track keeps to whatever its depth (NaN where not tracked; 0 at frame 0)."""
+    Ki = np.linalg.inv(K)
+    m, n = tr.uv.shape[:2]
+    h0 = np.concatenate([tr.uv[:, 0], np.ones((m, 1))], 1)  # [M, 3]
+    out = np.zeros((m, n))
+    for t in range(1, n):
+        T = np.linalg.inv(c2w[t]) @ c2w[0]  # camera 0 -> camera t
+        tx = np.array([[0, -T[2, 3], T[1, 3]], [T[2, 3], 0, -T[0, 3]], [-T[1, 3], T[0, 3], 0]])
+        line = h0 @ (Ki.T @ tx @ T[:3, :3] @ Ki).T  # [M, 3] epipolar lines in frame t (fundamental matrix)
+        ht = np.concatenate([tr.uv[:, t], np.ones((m, 1))], 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[:, t] = np.abs(np.einsum("mi,mi->m", line, ht)) / np.linalg.norm(line[:, :2], axis=1)
+    return out
+
+
+def _static_like(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray, cfg: SegConfig) -> bool:
+    """Whether a group's tracks keep to the static scene's epipolar lines even where its
+    motion T moves them most: of the frames where it moves them by more than cfg.cand_abs
+    (median over the tracks), the quarter (at least 3) with the largest moves; there, the
+    median over frames of the tracks' median distance below cfg.static_epi_px. A patch of
+    static surface whose depth errors make it move in 3D (monocular depth) moves along its
+    pixels' rays, which the pixels do not show. The largest moves, not every moved frame: a
+    drawer still shut in most of its frames "moves" there by its depth's error too
+    (drawer_mono_s1: 0.5 px over all such frames, 22 px over the top quarter). A group that
+    never moves is left to the later tests."""
+    X0 = tr.xyz[members, 0]
+    moves = []  # (median displacement, median epipolar distance) per frame it moves in
+    for t, Tt in T.items():
+        e = epi[members, t]
+        if t and np.isfinite(e).any():
+            shift = float(np.median(np.linalg.norm(apply(Tt, X0) - X0, axis=1)))
+            if shift > cfg.cand_abs:
+                moves.append((shift, float(np.nanmedian(e))))
+    if not moves:
+        return False
+    top = sorted(moves, reverse=True)[:max(3, len(moves) // 4)]
+    return float(np.median([e for _, e in top])) < cfg.static_epi_px
+
+
+def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, seed: int = 0,
+                K: np.ndarray | None = None, c2w: np.ndarray | None = None) -> list[Group]:
+    """Sequential RANSAC: peel off the largest rigidly moving group of candidates, repeat. With
+    the intrinsics K and poses c2w [N, 4, 4], a group the static scene's epipolar geometry
+    explains (_static_like) is set aside as static instead of kept (up to
+    cfg.max_static_groups of them): under monocular depth the static background breaks into
+    rigid patches that took the group budget from real parts (drawer_mono_s1: 7 of 12
+    groups static, one drawer never grouped)."""
     rng = np.random.default_rng(seed)
+    epi = epipolar_distance(tr, K, c2w) if K is not None and c2w is not None else None
+    n_static = 0
     thr = _thresh(z0, cfg.fit_abs, cfg.fit_rel)
     thr_c = _thresh(z0, cfg.cand_abs, cfg.cand_rel)
     disp = np.nan_to_num(np.linalg.norm(tr.xyz - tr.xyz[:, :1], axis=2), nan=0.0)
@@ -230,8 +286,14 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
         if len(members) < cfg.min_group_tracks:
             left = np.setdiff1d(left, best_inl)
             continue
-        groups.append(Group(members, _per_frame_transforms(tr, members, thr, rng)))
+        T = _per_frame_transforms(tr, members, thr, rng)
         left = np.setdiff1d(left, members)
+        if epi is not None and _static_like(tr, members, T, epi, cfg):
+            n_static += 1
+            if n_static >= cfg.max_static_groups:
+                break
+            continue
+        groups.append(Group(members, T))
     return merge_groups(tr, groups, thr, rng)
 
 

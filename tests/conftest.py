@@ -5,6 +5,9 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ.get("PYTEST_XDIST_WORKER"):  # two workers share the two cores: one thread each (set before numpy/torch load)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("VIDEO2SIM_SPLAT_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 

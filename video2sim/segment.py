@@ -42,7 +42,7 @@ class SegConfig:
     static_epi_px: float = 0.5  # a group whose tracks, in the frames its motion moves them most, keep to the
     # static scene's epipolar lines (median distance, px) is static: its 3D "motion" is the depth's error
     # (segment._static_like). Forward passes of 7 mono and 2 sensor bench scenes (256x192): static groups
-    # 0.06-2.1 px (8 of 11 below 0.5), parts 0.81-25 px (the fridge's freezer 0.81, the sensor swivel seat 1.13:
+    # 0.06-2.1 px (7 of 11 below 0.5), parts 0.81-25 px (the fridge's freezer 0.81, the sensor swivel seat 1.13:
     # turns about a vertical axis move along a sideways camera's epipolar lines)
     max_static_groups: int = 12  # static groups group_rigid sets aside before it stops
     hyp_frames: int = 12  # frames each pixel is checked against

@@ -59,11 +59,16 @@ def project(points: np.ndarray, K: np.ndarray, c2w_cv: np.ndarray) -> tuple[np.n
     return np.stack([u, v], axis=-1), z
 
 
+def skew(v) -> np.ndarray:
+    """Cross-product matrix [3, 3] of v [3]: skew(v) @ x = v x x."""
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
 def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues: 3x3 rotation by ``angle`` (rad, right-handed) about unit ``axis``."""
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
-    kx = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    kx = skew(a)
     return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * (kx @ kx)
 
 
@@ -94,7 +99,7 @@ def screw_transforms(direction, point, phi, alpha) -> np.ndarray:
     d = d / np.linalg.norm(d)
     q = np.asarray(point, dtype=np.float64)
     phi, alpha = np.broadcast_arrays(np.asarray(phi, np.float64), np.asarray(alpha, np.float64))
-    kx = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+    kx = skew(d)
     R = np.eye(3) + np.sin(phi)[:, None, None] * kx + (1 - np.cos(phi))[:, None, None] * (kx @ kx)  # [C, 3, 3]
     T = np.tile(np.eye(4), (len(phi), 1, 1))
     T[:, :3, :3] = R

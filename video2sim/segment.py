@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from video2sim.geometry import skew
 from video2sim.screw import apply, kabsch, ransac_rigid
 from video2sim.tracks import Tracks
 
@@ -190,8 +191,7 @@ def epipolar_distance(tr: Tracks, K: np.ndarray, c2w: np.ndarray) -> np.ndarray:
     out = np.zeros((m, n))
     for t in range(1, n):
         T = np.linalg.inv(c2w[t]) @ c2w[0]  # camera 0 -> camera t
-        tx = np.array([[0, -T[2, 3], T[1, 3]], [T[2, 3], 0, -T[0, 3]], [-T[1, 3], T[0, 3], 0]])
-        line = h0 @ (Ki.T @ tx @ T[:3, :3] @ Ki).T  # [M, 3] epipolar lines in frame t (fundamental matrix)
+        line = h0 @ (Ki.T @ skew(T[:3, 3]) @ T[:3, :3] @ Ki).T  # [M, 3] epipolar lines in frame t (fundamental matrix)
         ht = np.concatenate([tr.uv[:, t], np.ones((m, 1))], 1)
         with np.errstate(invalid="ignore", divide="ignore"):
             out[:, t] = np.abs(np.einsum("mi,mi->m", line, ht)) / np.linalg.norm(line[:, :2], axis=1)

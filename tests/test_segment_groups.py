@@ -140,3 +140,44 @@ def test_a_static_patch_moved_by_its_depth_error_is_set_aside_by_its_epipolar_li
     counts = [np.bincount(lab[g.tracks], minlength=2).tolist() for g in groups]
     assert all(c[0] < 30 for c in counts), counts  # no group of the static patch
     assert any(c[1] >= 270 for c in counts), counts  # the drawer, whole
+
+
+def test_a_static_patch_that_moves_like_a_drawer_in_3d_is_not_merged_into_it():
+    """A floor patch touching a drawer whose monocular-like depth error makes its 3D tracks
+    follow the drawer's 25 cm slide exactly, while its pixels stay where the static scene puts
+    them (plus 1 px noise, like noisy poses: its epipolar score is above the static bar, so
+    only the merge can tell). Each group's motion explains the other's tracks: without the
+    epipolar distances merge_groups folds them into one (the premise); with them the two
+    scores differ by far more than SegConfig.merge_epi_ratio and the groups stay apart."""
+    from video2sim.geometry import look_at, project
+    from video2sim.segment import Group, _epi_score, _per_frame_transforms, _thresh, epipolar_distance, merge_groups
+
+    rng = np.random.default_rng(11)
+    n = 60
+    t = np.arange(n)
+    K = np.array([[200.0, 0, 128], [0, 200.0, 96], [0, 0, 1]])
+    c2w = np.stack([look_at(np.array([-0.6 + 1.2 * i / (n - 1), -1.0, 1.2]), np.array([0.0, 1.5, 0.4])) for i in t])
+    drawer = _slab(rng, [0.0, 1.5, 0.4], 300)
+    floor = np.column_stack([rng.uniform(-0.15, 0.15, 200), rng.uniform(1.52, 1.7, 200), np.full(200, 0.34)])
+    slide = (0.25 * np.clip((t - 30) / 20, 0, 1))[None, :, None] * np.array([0.0, -1.0, 0.0])  # [1, N, 3]
+    xyz = np.concatenate([drawer[:, None] + slide, floor[:, None] + slide])  # [500, N, 3] both "slide" in 3D
+    true = np.concatenate([drawer[:, None] + slide, np.repeat(floor[:, None], n, 1)])  # the floor does not
+    uv = np.stack([project(true[:, i], K, c2w[i])[0] for i in t], 1)
+    uv[300:] += rng.normal(0, 1.0, (200, n, 2))
+    tr = Tracks(uv, xyz + rng.normal(0, 0.002, xyz.shape), np.zeros(500, int))
+    cfg = SegConfig()
+    thr = _thresh(np.full(500, 1.6), cfg.fit_abs, cfg.fit_rel)
+    epi = epipolar_distance(tr, K, c2w)
+
+    def groups():
+        out = []
+        for idx in (np.arange(300), np.arange(300, 500)):
+            T = _per_frame_transforms(tr, idx, thr, np.random.default_rng(0))
+            out.append(Group(idx, T, epi=_epi_score(tr, idx, T, epi, cfg)))
+        return out
+
+    g = groups()
+    assert cfg.static_epi_px < g[1].epi < 2.0 and g[0].epi > 5.0, (g[0].epi, g[1].epi)
+    assert len(merge_groups(tr, groups(), thr, np.random.default_rng(0))) == 1  # the premise
+    kept = merge_groups(tr, groups(), thr, np.random.default_rng(0), epi=epi, cfg=cfg)
+    assert sorted(len(k.tracks) for k in kept) == [200, 300]

@@ -46,6 +46,10 @@ class SegConfig:
     # 0.06-2.1 px (7 of 11 below 0.5), parts 0.81-25 px (the fridge's freezer 0.81, the sensor swivel seat 1.13:
     # turns about a vertical axis move along a sideways camera's epipolar lines)
     max_static_groups: int = 12  # static groups group_rigid sets aside before it stops
+    merge_epi_ratio: float = 5.5  # merge_groups keeps apart two groups whose epipolar scores (_epi_score) differ by
+    # more: a static patch next to a part (the floor an opening drawer covers and drags tracks over) is not a
+    # piece of it. Pairs merged on 9 mono / sensor forward passes: one part's pieces differ by 1.0-4.9x; a part
+    # and a static patch by 6.3-27x (drawer_mono_s1's drawer_2 was lost in such a union)
     hyp_frames: int = 12  # frames each pixel is checked against
     frame0_all_frames: bool = True  # frame 0's pixels are checked against every frame
     depth_abs: float = 0.015  # depth agreement, m
@@ -63,6 +67,7 @@ class Group:
     tracks: np.ndarray  # [G] track indices
     T: dict = field(default_factory=dict)  # frame -> [4, 4] transform from frame 0
     alt_T: list = field(default_factory=list)  # motions of merged-in pieces that explain the whole group
+    epi: float = float("nan")  # _epi_score, px (NaN: no poses, or the motion never moves the tracks)
 
 
 def _thresh(z: np.ndarray, a: float, r: float) -> np.ndarray:
@@ -198,28 +203,38 @@ def epipolar_distance(tr: Tracks, K: np.ndarray, c2w: np.ndarray) -> np.ndarray:
     return out
 
 
-def _static_like(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray, cfg: SegConfig) -> bool:
-    """Whether a group's tracks keep to the static scene's epipolar lines even where its
-    motion T moves them most: of the frames where it moves them by more than cfg.cand_abs
-    (median over the tracks), the quarter (at least 3) with the largest moves; there, the
-    median over frames of the tracks' median distance below cfg.static_epi_px. A patch of
-    static surface whose depth errors make it move in 3D (monocular depth) moves along its
-    pixels' rays, which the pixels do not show. The largest moves, not every moved frame: a
-    drawer still shut in most of its frames "moves" there by its depth's error too
-    (drawer_mono_s1: 0.5 px over all such frames, 22 px over the top quarter). A group that
-    never moves is left to the later tests."""
+def _top_moved_frames(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray, cfg: SegConfig) -> list[int]:
+    """The frames where a group's motion T moves its tracks most: of those where it moves them
+    by more than cfg.cand_abs (median over the tracks) and epi [M, N] is known, the quarter (at
+    least 3) with the largest moves. The largest moves, not every moved frame: a drawer still
+    shut in most of its frames "moves" there by its depth's error too (drawer_mono_s1: 0.5 px
+    of epipolar distance over all such frames, 22 px over the top quarter)."""
     X0 = tr.xyz[members, 0]
-    moves = []  # (median displacement, median epipolar distance) per frame it moves in
+    moves = []  # (median displacement, frame)
     for t, Tt in T.items():
-        e = epi[members, t]
-        if t and np.isfinite(e).any():
+        if t and np.isfinite(epi[members, t]).any():
             shift = float(np.median(np.linalg.norm(apply(Tt, X0) - X0, axis=1)))
             if shift > cfg.cand_abs:
-                moves.append((shift, float(np.nanmedian(e))))
-    if not moves:
-        return False
-    top = sorted(moves, reverse=True)[:max(3, len(moves) // 4)]
-    return float(np.median([e for _, e in top])) < cfg.static_epi_px
+                moves.append((shift, t))
+    return [t for _, t in sorted(moves, reverse=True)[:max(3, len(moves) // 4)]]
+
+
+def _epi_score(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray, cfg: SegConfig) -> float:
+    """How far (px) a group's tracks leave the static scene's epipolar lines (epi [M, N]) where
+    its motion T moves them most (_top_moved_frames): the median over those frames of the
+    tracks' median distance. NaN when the motion never moves them."""
+    top = _top_moved_frames(tr, members, T, epi, cfg)
+    if not top:
+        return float("nan")
+    return float(np.median([np.nanmedian(epi[members, t]) for t in top]))
+
+
+def _static_like(score: float, cfg: SegConfig) -> bool:
+    """Whether a group with epipolar score ``score`` (_epi_score) is static: a patch of static
+    surface whose depth errors make it move in 3D (monocular depth) moves along its pixels'
+    rays, which the pixels do not show. A group that never moves (NaN) is left to the later
+    tests."""
+    return bool(score < cfg.static_epi_px)
 
 
 def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, seed: int = 0,
@@ -288,13 +303,14 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
             continue
         T = _per_frame_transforms(tr, members, thr, rng)
         left = np.setdiff1d(left, members)
-        if epi is not None and _static_like(tr, members, T, epi, cfg):
+        score = _epi_score(tr, members, T, epi, cfg) if epi is not None else float("nan")
+        if _static_like(score, cfg):
             n_static += 1
             if n_static >= cfg.max_static_groups:
                 break
             continue
-        groups.append(Group(members, T))
-    return merge_groups(tr, groups, thr, rng)
+        groups.append(Group(members, T, epi=score))
+    return merge_groups(tr, groups, thr, rng, epi=epi, cfg=cfg)
 
 
 def _residual_q(tr: Tracks, T: dict, tracks: np.ndarray, thr: np.ndarray) -> float:
@@ -336,7 +352,8 @@ def _adjacent(tr: Tracks, a: Group, b: Group, dist: float = 0.03) -> bool:
     return bool(np.min(d) < dist)
 
 
-def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng) -> list[Group]:
+def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng, epi: np.ndarray | None = None,
+                 cfg: SegConfig | None = None) -> list[Group]:
     """One part split by RANSAC (noisy tracks on dark, low-texture or thin surfaces) comes
     out as several groups; fold a group into a larger one when either group's motion explains
     the other's tracks (more loosely when the two touch); the union's motion is refitted to
@@ -344,11 +361,16 @@ def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng) -> list[
     known over most of its frames), that motion is kept in ``alt_T``: the larger piece's tracks
     may have slipped, and the refit keeps their bias (initialise.detect_parts picks the motion
     that agrees best with depth). Repeated until no pair merges, since a merged host may now
-    explain a group it did not before."""
+    explain a group it did not before. With the epipolar distances epi [M, N] (and cfg), two
+    groups whose epipolar scores differ by more than cfg.merge_epi_ratio stay apart."""
     groups = sorted(groups, key=lambda g: -len(g.tracks))
 
+    def alike(a, b):  # NaN scores (no poses, or never moved) do not keep groups apart
+        lo, hi = sorted((a.epi, b.epi))
+        return epi is None or not hi > cfg.merge_epi_ratio * max(lo, 1e-3)
+
     def explains(a, b):
-        return _explains(tr, a, b, thr) or (_adjacent(tr, a, b) and _explains(tr, a, b, thr, 3.0))
+        return alike(a, b) and (_explains(tr, a, b, thr) or (_adjacent(tr, a, b) and _explains(tr, a, b, thr, 3.0)))
 
     changed = True
     while changed:
@@ -368,6 +390,7 @@ def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng) -> list[
                 continue
             host.tracks = np.concatenate([host.tracks, g.tracks])
             host.T = _per_frame_transforms(tr, host.tracks, thr, rng)
+            host.epi = _epi_score(tr, host.tracks, host.T, epi, cfg) if epi is not None else float("nan")
             host.alt_T += [dict(g.T)] if alt else []
             changed = True
         groups = out

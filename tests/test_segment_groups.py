@@ -181,3 +181,33 @@ def test_a_static_patch_that_moves_like_a_drawer_in_3d_is_not_merged_into_it():
     assert len(merge_groups(tr, groups(), thr, np.random.default_rng(0))) == 1  # the premise
     kept = merge_groups(tr, groups(), thr, np.random.default_rng(0), epi=epi, cfg=cfg)
     assert sorted(len(k.tracks) for k in kept) == [200, 300]
+
+
+def test_a_part_moving_along_the_epipolar_lines_is_kept_by_its_shift():
+    """A camera moving sideways (x) and a panel sliding 40 cm along x in frames 20-40 at 2 m:
+    its pixels move along the epipolar lines (rows), where a static point at another depth
+    would move too, so its epipolar score is below the static bar (the premise). It moves by
+    far more of its depth (20 %) than a depth error moves a static patch, so it is kept
+    (SegConfig.static_max_shift), whole."""
+    from video2sim.geometry import look_at, project
+    from video2sim.segment import _epi_score, _per_frame_transforms, _thresh, epipolar_distance
+
+    rng = np.random.default_rng(13)
+    n = 60
+    t = np.arange(n)
+    K = np.array([[200.0, 0, 128], [0, 200.0, 96], [0, 0, 1]])
+    c2w = np.stack([look_at(np.array([-0.6 + 1.2 * i / (n - 1), -1.0, 0.4]), np.array([-0.6 + 1.2 * i / (n - 1), 2.0, 0.4]))
+                    for i in t])
+    panel = _slab(rng, [0.0, 1.0, 0.4], 300, (0.3, 0.3))
+    slide = (0.4 * np.clip((t - 20) / 20, 0, 1))[None, :, None] * np.array([1.0, 0.0, 0.0])
+    xyz = panel[:, None] + slide  # [300, N, 3]
+    uv = np.stack([project(xyz[:, i], K, c2w[i])[0] for i in t], 1) + rng.normal(0, 0.1, (300, n, 2))
+    tr = Tracks(uv, xyz + rng.normal(0, 0.002, xyz.shape), np.zeros(300, int))
+    z0 = project(xyz[:, 0], K, c2w[0])[1]
+    cfg = SegConfig()
+    epi = epipolar_distance(tr, K, c2w)
+    idx = np.arange(300)
+    T = _per_frame_transforms(tr, idx, _thresh(z0, cfg.fit_abs, cfg.fit_rel), np.random.default_rng(0))
+    assert _epi_score(tr, idx, T, epi, cfg) < cfg.static_epi_px  # the premise: its pixels alone look static
+    groups = group_rigid(tr, np.ones(300, bool), z0, cfg, K=K, c2w=c2w)
+    assert any(len(g.tracks) >= 270 for g in groups), [len(g.tracks) for g in groups]

@@ -45,6 +45,11 @@ class SegConfig:
     # (segment._static_like). Forward passes of 7 mono and 2 sensor bench scenes (256x192): static groups
     # 0.06-2.1 px (7 of 11 below 0.5), parts 0.81-25 px (the fridge's freezer 0.81, the sensor swivel seat 1.13:
     # turns about a vertical axis move along a sideways camera's epipolar lines)
+    static_max_shift: float = 0.12  # ... and whose motion moves its tracks there by less than this share of their
+    # depth (median): a depth error moves a static patch by a few percent of its distance, a part moving along the
+    # epipolar lines (a door turning about a vertical hinge, seen by a sideways camera) by more. Forward passes of 5
+    # mono scenes: the groups under static_epi_px that are static 0.035-0.071; parts 0.17-0.25 (fridge_mono_s1's
+    # door_l: 207 and 40 tracks at 0.44 and 0.29 px were set aside)
     max_static_groups: int = 12  # static groups group_rigid sets aside before it stops
     merge_epi_ratio: float = 5.5  # merge_groups keeps apart two groups whose epipolar scores (_epi_score) differ by
     # more: a static patch next to a part (the floor an opening drawer covers and drags tracks over) is not a
@@ -229,12 +234,22 @@ def _epi_score(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray, cfg: S
     return float(np.median([np.nanmedian(epi[members, t]) for t in top]))
 
 
-def _static_like(score: float, cfg: SegConfig) -> bool:
-    """Whether a group with epipolar score ``score`` (_epi_score) is static: a patch of static
-    surface whose depth errors make it move in 3D (monocular depth) moves along its pixels'
-    rays, which the pixels do not show. A group that never moves (NaN) is left to the later
-    tests."""
-    return bool(score < cfg.static_epi_px)
+def _relative_shift(tr: Tracks, members: np.ndarray, T: dict, top: list[int], z0: np.ndarray) -> float:
+    """The median over the frames ``top`` of the median displacement of a group's tracks under
+    its motion T, each over its frame-0 depth z0 [M]; NaN without frames."""
+    X0 = tr.xyz[members, 0]
+    if not top:
+        return float("nan")
+    return float(np.median([np.median(np.linalg.norm(apply(T[t], X0) - X0, axis=1) / z0[members]) for t in top]))
+
+
+def _static_like(score: float, shift: float, cfg: SegConfig) -> bool:
+    """Whether a group with epipolar score ``score`` (_epi_score) whose motion moves its tracks
+    by ``shift`` of their depth there (_relative_shift) is static: a patch of static surface
+    whose depth errors make it move in 3D (monocular depth) moves along its pixels' rays, which
+    the pixels do not show, and by no more than the depth's error. A group that never moves
+    (NaN) is left to the later tests."""
+    return bool(score < cfg.static_epi_px and shift < cfg.static_max_shift)
 
 
 def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, seed: int = 0,
@@ -304,7 +319,7 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
         T = _per_frame_transforms(tr, members, thr, rng)
         left = np.setdiff1d(left, members)
         score = _epi_score(tr, members, T, epi, cfg) if epi is not None else float("nan")
-        if _static_like(score, cfg):
+        if epi is not None and _static_like(score, _relative_shift(tr, members, T, _top_moved_frames(tr, members, T, epi, cfg), z0), cfg):
             n_static += 1
             if n_static >= cfg.max_static_groups:
                 break

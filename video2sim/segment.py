@@ -318,8 +318,11 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
             continue
         T = _per_frame_transforms(tr, members, thr, rng)
         left = np.setdiff1d(left, members)
-        score = _epi_score(tr, members, T, epi, cfg) if epi is not None else float("nan")
-        if epi is not None and _static_like(score, _relative_shift(tr, members, T, _top_moved_frames(tr, members, T, epi, cfg), z0), cfg):
+        score, shift = float("nan"), float("nan")  # NaN: never static
+        if epi is not None:
+            score = _epi_score(tr, members, T, epi, cfg)
+            shift = _relative_shift(tr, members, T, _top_moved_frames(tr, members, T, epi, cfg), z0)
+        if _static_like(score, shift, cfg):
             n_static += 1
             if n_static >= cfg.max_static_groups:
                 break

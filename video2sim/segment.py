@@ -224,11 +224,12 @@ def _top_moved_frames(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray,
     return [t for _, t in sorted(moves, reverse=True)[:max(3, len(moves) // 4)]]
 
 
-def _epi_score(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray, cfg: SegConfig) -> float:
+def _epi_score(tr: Tracks, members: np.ndarray, T: dict, epi: np.ndarray, cfg: SegConfig,
+               top: list[int] | None = None) -> float:
     """How far (px) a group's tracks leave the static scene's epipolar lines (epi [M, N]) where
-    its motion T moves them most (_top_moved_frames): the median over those frames of the
-    tracks' median distance. NaN when the motion never moves them."""
-    top = _top_moved_frames(tr, members, T, epi, cfg)
+    its motion T moves them most (``top``, by default _top_moved_frames): the median over those
+    frames of the tracks' median distance. NaN when the motion never moves them."""
+    top = _top_moved_frames(tr, members, T, epi, cfg) if top is None else top
     if not top:
         return float("nan")
     return float(np.median([np.nanmedian(epi[members, t]) for t in top]))
@@ -320,8 +321,9 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
         left = np.setdiff1d(left, members)
         score, shift = float("nan"), float("nan")  # NaN: never static
         if epi is not None:
-            score = _epi_score(tr, members, T, epi, cfg)
-            shift = _relative_shift(tr, members, T, _top_moved_frames(tr, members, T, epi, cfg), z0)
+            top = _top_moved_frames(tr, members, T, epi, cfg)
+            score = _epi_score(tr, members, T, epi, cfg, top)
+            shift = _relative_shift(tr, members, T, top, z0)
         if _static_like(score, shift, cfg):
             n_static += 1
             if n_static >= cfg.max_static_groups:
@@ -383,9 +385,11 @@ def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng, epi: np.
     groups whose epipolar scores differ by more than cfg.merge_epi_ratio stay apart."""
     groups = sorted(groups, key=lambda g: -len(g.tracks))
 
-    def alike(a, b):  # NaN scores (no poses, or never moved) do not keep groups apart
+    def alike(a, b):
+        if epi is None or not (np.isfinite(a.epi) and np.isfinite(b.epi)):
+            return True  # NaN scores (no poses, or never moved) do not keep groups apart
         lo, hi = sorted((a.epi, b.epi))
-        return epi is None or not hi > cfg.merge_epi_ratio * max(lo, 1e-3)
+        return not hi > cfg.merge_epi_ratio * max(lo, 1e-3)
 
     def explains(a, b):
         return alike(a, b) and (_explains(tr, a, b, thr) or (_adjacent(tr, a, b) and _explains(tr, a, b, thr, 3.0)))

@@ -157,3 +157,20 @@ def test_fallback_without_compiler_warns_once_and_uses_reference(monkeypatch):
     with pytest.raises(RuntimeError):
         render(*scene, 32, 32, backend="cpp")
     assert math.isfinite(float(a["rgb"].sum()))
+
+
+def test_a_killed_builds_stale_lock_is_cleared_and_a_live_one_kept(tmp_path):
+    """torch's build lock outlives a build killed mid-way; every later load then waits on it forever."""
+    import os
+    import time
+
+    lock = tmp_path / "lock"
+    lock.touch()
+    _cpp._clear_stale_lock(tmp_path)  # a build in progress (fresh lock): left alone
+    assert lock.exists()
+    old = time.time() - _cpp.STALE_LOCK_S - 5
+    os.utime(lock, (old, old))
+    with pytest.warns(RuntimeWarning, match="stale build lock"):
+        _cpp._clear_stale_lock(tmp_path)
+    assert not lock.exists()
+    _cpp._clear_stale_lock(tmp_path)  # no lock: nothing to do

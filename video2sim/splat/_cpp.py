@@ -69,6 +69,25 @@ def _compiler_available() -> bool:
     return True
 
 
+STALE_LOCK_S = 600.0  # a build takes 20-60 s; a lock this old was left by a killed build
+
+
+def _clear_stale_lock(build: Path) -> None:
+    """torch's build lock (``build/lock``) outlives a build killed mid-way, and every later
+    load waits on it forever: one older than STALE_LOCK_S is removed, with a warning."""
+    import time
+
+    lock = build / "lock"
+    try:
+        age = time.time() - lock.stat().st_mtime
+    except FileNotFoundError:
+        return
+    if age > STALE_LOCK_S:
+        warnings.warn(f"video2sim.splat: removing a stale build lock {lock} ({age:.0f} s old, left by a killed build)",
+                      RuntimeWarning, stacklevel=3)
+        lock.unlink(missing_ok=True)
+
+
 def load_extension(verbose: bool = False):
     """The compiled module (functions ``forward``, ``backward``) or None (one warning)."""
     global _ext, _tried
@@ -92,10 +111,14 @@ def load_extension(verbose: bool = False):
         key = _build_key()
         build = cache_dir() / key
         build.mkdir(parents=True, exist_ok=True)
+        src = build / _SRC.name  # a fixed source path: torch rebuilds whenever the path changes (two checkouts)
+        if not src.exists() or src.read_bytes() != _SRC.read_bytes():
+            shutil.copyfile(_SRC, src)
+        _clear_stale_lock(build)
         try:
             _ext = load(
                 name=f"video2sim_splat_{key}",
-                sources=[str(_SRC)],
+                sources=[str(src)],
                 extra_cflags=["-O3", "-march=native", "-std=c++17", "-fno-math-errno", "-Wno-psabi"] + os.environ.get("VIDEO2SIM_SPLAT_CFLAGS", "").split(),
                 build_directory=str(build),
                 verbose=verbose,

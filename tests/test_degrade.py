@@ -32,3 +32,33 @@ def test_mono_model_drifts_per_frame_but_keeps_shape():
     # low-frequency distortion: within one frame the error varies smoothly, not per pixel only
     err = model(z, 5) / z
     assert np.ptp(err) > 0.02
+
+
+def _slanted_plane(shape):
+    yy = np.mgrid[0 : shape[0], 0 : shape[1]][0]
+    return (1.5 + yy / shape[0]).astype(np.float32)  # 1.5..2.5 m
+
+
+def test_mono_steps_left_out_keep_the_others_exactly():
+    """MonoDepthModel(off=...) leaves steps out without changing the ones left in (same draws)."""
+    import pytest
+
+    from video2sim.synth.degrade import MONO_STEPS
+
+    n, shape = 8, (48, 64)
+    z = _slanted_plane(shape)
+    make = lambda off=(): MonoDepthModel(np.random.default_rng(4), n, shape, off)  # noqa: E731
+    exact = make(MONO_STEPS)
+    assert np.allclose(exact(z, 3), z, rtol=1e-6)  # every step off: the depth itself
+    # noise alone: z (1 + N(0, 0.005)), the same draws whatever else is on
+    noise_only = make(("blur", "waves", "drift"))(z, 3) / z - 1
+    assert abs(noise_only.std() - 0.005) < 0.0003
+    full, no_noise, noise = make(), make(("noise",)), make(("blur", "waves", "drift"))
+    for i in range(n):  # frame by frame (the noise stream advances per frame): full = no-noise x the noise alone
+        assert np.allclose(full(z, i) / no_noise(z, i), noise(z, i) / z, atol=1e-5)
+    # waves alone: a smooth multiplicative disparity error bounded by the three amplitudes (<= 4.5 %)
+    w = z / make(("blur", "drift", "noise"))(z, 2) - 1  # = the distortion factor of disparity
+    assert 0.005 < np.abs(w).max() <= 0.045 + 1e-6
+    assert np.abs(np.diff(w, axis=1)).max() < 0.003  # low frequency: under 0.3 % per pixel at 64 px wide
+    with pytest.raises(ValueError, match="unknown mono depth steps"):
+        make(("wave",))

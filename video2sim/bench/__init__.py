@@ -45,7 +45,7 @@ def ensure_capture(spec: dict, root: Path) -> tuple[Path, float]:
         return out, 0.0
     w, h = parse_size(spec["size"])
     opts = SynthOptions(spec["category"], spec["seed"], spec["frames"], w, h, spec["depth"],
-                        spec.get("pose_noise", False), spec.get("slow", False))
+                        spec.get("pose_noise", False), spec.get("slow", False), tuple(spec.get("mono_off", ())))
     t0 = time.perf_counter()
     synthesize(opts, out, overwrite=True, progress=False)
     stamp.write_text(json.dumps(spec))

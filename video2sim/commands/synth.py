@@ -30,6 +30,9 @@ def register(sub) -> None:
                    help="exact | sensor (RGB-D noise) | mono (monocular-estimate errors); see video2sim/synth/degrade.py")
     p.add_argument("--pose-noise", action="store_true", help="perturb the written camera poses like estimated ones")
     p.add_argument("--slow", action="store_true", help="open the parts less than half as far (slow opening)")
+    p.add_argument("--mono-off", default="", metavar="STEPS",
+                   help="with --depth mono: comma-separated steps of its error model to leave out "
+                        "(blur, waves, drift, noise; see video2sim/synth/degrade.py)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.set_defaults(func=run)
 
@@ -38,8 +41,10 @@ def run(args) -> int:
     from video2sim.synth import SynthOptions, synthesize
 
     w, h = parse_size(args.size)
-    opts = SynthOptions(args.category, args.seed, args.frames, w, h, args.depth, args.pose_noise, args.slow)
+    off = tuple(x.strip() for x in args.mono_off.split(",") if x.strip())
+    opts = SynthOptions(args.category, args.seed, args.frames, w, h, args.depth, args.pose_noise, args.slow, off)
+    without = f" without {'+'.join(off)}" if off else ""
     t0 = time.perf_counter()
     out = synthesize(opts, args.out, overwrite=args.force)
-    print(f"wrote {out} ({args.frames} frames, {w}x{h}, depth={args.depth}) in {time.perf_counter() - t0:.1f} s")
+    print(f"wrote {out} ({args.frames} frames, {w}x{h}, depth={args.depth}{without}) in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -17,6 +17,9 @@
      walks (steps N(0, 0.006) and N(0, 0.004)), clipped to |log s_t| <= 0.05, |b_t| <= 0.03;
   4. noise: z' = 1/d' * (1 + N(0, 0.005)).
   Frame 0 gets the same model (no frame is exact).
+  Any of the four steps can be left out (``MonoDepthModel(..., off=...)``; ``synth --mono-off``,
+  a bench scene's ``"mono_off"``) to measure what each costs the analysis. The random draws are
+  made either way, so the steps left in are the very ones of the full model's capture.
 
 ``pose_noise`` (estimated camera poses): a smooth random walk per frame on the
   camera-to-world pose, rotation steps N(0, 0.05 deg) per axis clipped to 0.5 deg in total,
@@ -31,6 +34,7 @@ import numpy as np
 from video2sim.geometry import rotation_about
 
 DEPTH_MODES = ("exact", "sensor", "mono")
+MONO_STEPS = ("blur", "waves", "drift", "noise")  # the steps of the ``mono`` model, in order
 
 
 def sensor_depth(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -46,7 +50,11 @@ def sensor_depth(z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 class MonoDepthModel:
     """Stateful over a video: drift and distortion phases evolve frame to frame."""
 
-    def __init__(self, rng: np.random.Generator, n_frames: int, shape: tuple[int, int]):
+    def __init__(self, rng: np.random.Generator, n_frames: int, shape: tuple[int, int], off=()):
+        unknown = set(off) - set(MONO_STEPS)
+        if unknown:
+            raise ValueError(f"unknown mono depth steps {sorted(unknown)}: choose from {', '.join(MONO_STEPS)}")
+        self.off = frozenset(off)
         self.rng = rng
         h, w = shape
         steps_s = rng.normal(0, 0.006, n_frames)
@@ -63,15 +71,20 @@ class MonoDepthModel:
     def __call__(self, z: np.ndarray, i: int) -> np.ndarray:
         valid = z > 0
         d = np.where(valid, 1.0 / np.maximum(z, 1e-6), 0.0)
-        d = cv2.GaussianBlur(d, (0, 0), 1.5)
-        wsum = cv2.GaussianBlur(valid.astype(np.float64), (0, 0), 1.5)
-        d = np.where(wsum > 1e-3, d / np.maximum(wsum, 1e-3), 0.0)
-        distort = sum(a * np.cos(2 * np.pi * g + psi + dpsi * 2 * np.pi * i) for a, g, psi, dpsi in self.waves)
-        d = d * (1.0 + distort)
-        med = np.median(d[valid]) if valid.any() else 1.0
-        d = np.exp(self.log_s[i]) * d + self.b[i] * med
+        if "blur" not in self.off:
+            d = cv2.GaussianBlur(d, (0, 0), 1.5)
+            wsum = cv2.GaussianBlur(valid.astype(np.float64), (0, 0), 1.5)
+            d = np.where(wsum > 1e-3, d / np.maximum(wsum, 1e-3), 0.0)
+        if "waves" not in self.off:
+            distort = sum(a * np.cos(2 * np.pi * g + psi + dpsi * 2 * np.pi * i) for a, g, psi, dpsi in self.waves)
+            d = d * (1.0 + distort)
+        if "drift" not in self.off:
+            med = np.median(d[valid]) if valid.any() else 1.0
+            d = np.exp(self.log_s[i]) * d + self.b[i] * med
         out = np.where(valid & (d > 1e-6), 1.0 / np.maximum(d, 1e-6), 0.0)
-        out *= 1.0 + self.rng.normal(0, 0.005, z.shape)
+        noise = self.rng.normal(0, 0.005, z.shape)  # drawn either way: the same stream with the step off
+        if "noise" not in self.off:
+            out *= 1.0 + noise
         return out.astype(np.float32)
 
 

@@ -37,6 +37,7 @@ class SynthOptions:
     depth: str = "sensor"  # exact | sensor | mono
     pose_noise: bool = False
     slow: bool = False
+    mono_off: tuple = ()  # steps of the mono depth model left out (degrade.MONO_STEPS)
 
 
 def _subtree_bodies(model: mujoco.MjModel, root: int) -> set[int]:
@@ -112,6 +113,10 @@ def synthesize(opts: SynthOptions, out_dir: str | Path, overwrite: bool = False,
         raise UserError(f"unknown --depth {opts.depth!r}: choose one of {', '.join(degrade.DEPTH_MODES)}")
     if opts.frames < 2 or opts.width < 32 or opts.height < 32:
         raise UserError("need --frames >= 2 and --size of at least 32x32")
+    bad = set(opts.mono_off) - set(degrade.MONO_STEPS)
+    if bad or (opts.mono_off and opts.depth != "mono"):
+        raise UserError(f"--mono-off takes steps of --depth mono ({', '.join(degrade.MONO_STEPS)})"
+                        + (f", not {', '.join(sorted(bad))}" if bad else ": add --depth mono"))
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         raise UserError(f"{out_dir} exists and is not empty: pass --force or choose another --out")
@@ -170,7 +175,8 @@ def _render_capture(opts: SynthOptions, out: Path, progress: bool) -> None:
     model.cam_fovy[0] = fovy
 
     renderer = mujoco.Renderer(model, H, W)
-    mono = degrade.MonoDepthModel(np.random.default_rng([opts.seed, cat_seed, 2]), n, (H, W)) if opts.depth == "mono" else None
+    mono = (degrade.MonoDepthModel(np.random.default_rng([opts.seed, cat_seed, 2]), n, (H, W), opts.mono_off)
+            if opts.depth == "mono" else None)
     noise_rng = np.random.default_rng([opts.seed, cat_seed, 3])
     for sub in ("images", "depth", "masks", "gt_meshes"):
         (out / sub).mkdir()
@@ -247,6 +253,7 @@ def _render_capture(opts: SynthOptions, out: Path, progress: bool) -> None:
     gt = {
         "version": 1, "category": opts.category, "seed": opts.seed, "num_frames": n, "width": W, "height": H,
         "depth_mode": opts.depth, "pose_noise": opts.pose_noise, "slow": opts.slow,
+        **({"mono_off": sorted(opts.mono_off)} if opts.mono_off else {}),
         "parts": gt_parts,
         "static_mesh": "gt_meshes/static_object.obj", "scene_mesh": "gt_meshes/scene.obj",
         "object_bbox": {"min": lo.tolist(), "max": hi.tolist()},

@@ -1,8 +1,9 @@
 """The depth-degradation models do what video2sim/synth/degrade.py documents."""
 
 import numpy as np
+import pytest
 
-from video2sim.synth.degrade import MonoDepthModel, sensor_depth
+from video2sim.synth.degrade import MONO_STEPS, MonoDepthModel, sensor_depth
 
 
 def test_sensor_noise_level_and_edge_dropout():
@@ -41,13 +42,12 @@ def _slanted_plane(shape):
 
 def test_mono_steps_left_out_keep_the_others_exactly():
     """MonoDepthModel(off=...) leaves steps out without changing the ones left in (same draws)."""
-    import pytest
-
-    from video2sim.synth.degrade import MONO_STEPS
-
     n, shape = 8, (48, 64)
     z = _slanted_plane(shape)
-    make = lambda off=(): MonoDepthModel(np.random.default_rng(4), n, shape, off)  # noqa: E731
+
+    def make(off=()):
+        return MonoDepthModel(np.random.default_rng(4), n, shape, off)
+
     exact = make(MONO_STEPS)
     assert np.allclose(exact(z, 3), z, rtol=1e-6)  # every step off: the depth itself
     # noise alone: z (1 + N(0, 0.005)), the same draws whatever else is on

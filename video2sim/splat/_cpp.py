@@ -113,7 +113,9 @@ def load_extension(verbose: bool = False):
         build.mkdir(parents=True, exist_ok=True)
         src = build / _SRC.name  # a fixed source path: torch rebuilds whenever the path changes (two checkouts)
         if not src.exists() or src.read_bytes() != _SRC.read_bytes():
-            shutil.copyfile(_SRC, src)
+            tmp = src.with_name(f"{src.name}.{os.getpid()}.tmp")  # replaced atomically: a build may be reading it
+            shutil.copyfile(_SRC, tmp)
+            os.replace(tmp, src)
         _clear_stale_lock(build)
         try:
             _ext = load(

@@ -6,6 +6,11 @@ import pytest
 from video2sim.synth.degrade import MONO_STEPS, MonoDepthModel, sensor_depth
 
 
+def _slanted_plane(shape):
+    yy = np.mgrid[0 : shape[0], 0 : shape[1]][0]
+    return (1.5 + yy / shape[0]).astype(np.float32)  # 1.5..2.5 m
+
+
 def test_sensor_noise_level_and_edge_dropout():
     rng = np.random.default_rng(0)
     z = np.full((120, 160), 2.0, np.float32)
@@ -19,8 +24,7 @@ def test_sensor_noise_level_and_edge_dropout():
 def test_mono_model_drifts_per_frame_but_keeps_shape():
     n, shape = 30, (96, 128)
     model = MonoDepthModel(np.random.default_rng(1), n, shape)
-    yy = np.mgrid[0 : shape[0], 0 : shape[1]][0]
-    z = (1.5 + yy / shape[0]).astype(np.float32)  # a slanted plane, 1.5..2.5 m
+    z = _slanted_plane(shape)
     ratios = []
     for i in range(n):
         out = model(z, i)
@@ -33,11 +37,6 @@ def test_mono_model_drifts_per_frame_but_keeps_shape():
     # low-frequency distortion: within one frame the error varies smoothly, not per pixel only
     err = model(z, 5) / z
     assert np.ptp(err) > 0.02
-
-
-def _slanted_plane(shape):
-    yy = np.mgrid[0 : shape[0], 0 : shape[1]][0]
-    return (1.5 + yy / shape[0]).astype(np.float32)  # 1.5..2.5 m
 
 
 def test_mono_steps_left_out_keep_the_others_exactly():

@@ -64,6 +64,32 @@ def test_slide_direction_comes_from_the_pixels_not_the_drifting_depth():
     assert fit.motion_type == "T" and np.all(fit.phi == 0)
 
 
+def test_tracks_that_slip_late_are_cut_where_they_slip():
+    """A third of the front's tracks are dragged down the image from frame 21 on (1.5 px a
+    frame: a part sliding over them, mono drawer_2's case), late in the slide of frames 10-25.
+    Their median pixel error stays low, so dropping whole tracks by it kept them: 0.8-1.9 deg
+    over seeds 0-3. Cut where they slip, the fit comes back within 0.3 deg (measured 0.09-0.29)
+    and the slide length within 3 %; their earlier frames are kept (every track is used)."""
+    rng = np.random.default_rng(1)
+    K, c2w, d_true, alpha_true, uv, z = _scene(rng)
+    M, n = z.shape
+    uv = uv + rng.normal(0.0, 0.2, uv.shape)
+    slipped = rng.choice(150, 50, replace=False)
+    uv[slipped, :, 1] += 1.5 * np.clip(np.arange(n) - 20, 0, None)[None]
+    Xt = np.empty((M, n, 3))
+    for t in range(n):  # the dragged pixels' rays at the true depth
+        pc = np.stack([(uv[:, t, 0] - K[0, 2]) / K[0, 0], (uv[:, t, 1] - K[1, 2]) / K[1, 1], np.ones(M)], 1)
+        Xt[:, t] = (pc * z[:, t, None]) @ c2w[t, :3, :3].T + c2w[t, :3, 3]
+    disp = (Xt[:150, -1] - Xt[:150, 0]).mean(0)
+    d_reg = disp / np.linalg.norm(disp)
+    assert axis_angle_deg(d_reg, d_true) > 10.0  # what the dragged tracks do to a 3D registration
+    pm = PartMotion("T", d_reg, np.zeros(3), np.zeros(n), (Xt[:150] - Xt[:150, :1]).mean(0) @ d_reg, None, 0.2)
+    fit, info = fit_slide(pm, Xt, K, c2w)
+    assert info["taken"] and info["used"] >= 140 and info["cut"] >= 50 * 9, info
+    assert axis_angle_deg(fit.direction, d_true) < 0.3, axis_angle_deg(fit.direction, d_true)
+    assert abs(fit.alpha[25] / alpha_true[25] - 1.0) < 0.03, fit.alpha[25]
+
+
 def test_too_few_tracks_leave_the_motion_as_it_was():
     rng = np.random.default_rng(1)
     K, c2w, d_true, alpha_true, uv, z = _scene(rng)

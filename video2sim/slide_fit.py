@@ -18,8 +18,12 @@ Levenberg-Marquardt with an analytic sparse Jacobian: scipy's least_squares, trf
     frames' depth is left out: its drift is what the fit is to get rid of. A prior at the
     depth's own spread (4 %) pinned the shape to monocular depth's smooth distortion, and a
     2 % ripple then cost 0.4-1.2 deg on a synthetic slide (0.04-0.35 deg at 20 %).
-Tracks whose median pixel error ends far above the others' (slipped at an occlusion, or not
-on the part) are dropped and the fit is repeated once."""
+A track that slips (a neighbouring part slides over it, or the flow loses it as the part
+looms) is cut from the first frame its pixel error ends far above the others', and the fit is
+repeated once. A slipped track does not come back, and its earlier frames are sound: cutting
+per observation kept drawer_mono_s1's drawer_2, whose top strip the drawer above covers just
+before it opens (its tracks dragged 5-12 px), at 2.3 deg, where dropping whole tracks by their
+median error left it at 20.7 deg (not taken: 11.2 deg from the 3D registration)."""
 
 from __future__ import annotations
 
@@ -42,14 +46,15 @@ class SlideFitConfig:
     max_tracks: int = 200  # a fixed random subset of the part's tracks
     min_tracks: int = 30  # (drawer_sensor_s2_posenoise's drawer_2, 23 tracks: 5.55 -> 6.69 deg; its others, 73-200: 3.4-5.1 -> 1.1-3.2)
     min_frames: int = 3  # frames a track must be seen in
-    reject_factor: float = 3.0  # a track whose median pixel error exceeds this x the tracks' median ...
-    reject_min_px: float = 1.0  # ... and this is dropped before the second fit
+    reject_factor: float = 3.0  # a track is cut from the first frame its pixel error exceeds this x the median ...
+    reject_min_px: float = 1.0  # ... and this, before the second fit
     stop_frac: float = 0.98  # the slide has stopped once it is this share of its largest value ...
     after_stop_frames: int = 5  # ... and the tracks count this many frames beyond that. Chained flow tracks drift
     # with time, and after the stop the frames add drift, not direction: drawer_mono_s1's drawer_6 (stops at
     # frame 14 of 60) 4.85 -> 0.89 deg (median pixel error 0.30 -> 0.13 px); its 5 drawers' mean 1.66 -> 0.76
     # (all frames / 0, 5, 10 frames after: 1.66 / 1.24 / 0.76 / 0.88)
-    max_px_median: float = 1.0  # px: a fit that leaves the tracks further off is not taken (bench: 0.08-0.38)
+    max_px_median: float = 1.0  # px: a fit that leaves the tracks further off (median over all their
+    # observations, before any is cut) is not taken (bench: 0.08-0.41)
     max_turn_deg: float = 15.0  # a fit that turns the direction further than this is not taken
     max_iter: int = 100  # Levenberg-Marquardt steps
 
@@ -182,6 +187,17 @@ def _solve(d0, alpha0, P0, jj, tt, uv, z_obs, K, c2w, px_sigma, depth_sigma, max
     return d, alpha, P, err
 
 
+def _unslipped(jj: np.ndarray, tt: np.ndarray, err: np.ndarray, m: int, cfg: SlideFitConfig) -> np.ndarray:
+    """[O] bool: the observations (track jj [O], frame tt [O], pixel error err [O] after a fit)
+    before their track's first one whose error exceeds cfg.reject_factor x the median error
+    and cfg.reject_min_px. A track's first observation is its depth anchor: one that is already
+    off there is cut whole."""
+    bad = err > max(cfg.reject_factor * float(np.median(err)), cfg.reject_min_px)
+    slip = np.full(m, np.iinfo(np.int64).max)  # [M] first bad frame per track
+    np.minimum.at(slip, jj[bad], tt[bad])
+    return tt < slip[jj]
+
+
 def fit_slide(pm, Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitConfig | None = None,
               seed: int = 0):
     """A T part's motion pm (initialise.PartMotion) with its direction and slide values
@@ -208,16 +224,21 @@ def fit_slide(pm, Xt: np.ndarray, K: np.ndarray, c2w: np.ndarray, cfg: SlideFitC
     first = tt[np.unique(jj, return_index=True)[1]]  # [M] (jj is sorted)
     P0 = Xt[tracks, first] - alpha0[first, None] * d0
     d, alpha, P, err = _solve(d0, alpha0, P0, jj, tt, uv, z, K, c2w, cfg.px_sigma, cfg.depth_sigma, cfg.max_iter)
-    med = np.array([np.median(err[jj == j]) for j in range(len(tracks))])
-    good = med <= max(cfg.reject_factor * np.median(med), cfg.reject_min_px)
-    if (~good).any() and good.sum() >= cfg.min_tracks:
-        keep = good[jj]
+    px_all = float(np.median(err))  # the guard's measure: over every observation (cutting the tracks a
+    # straight slide cannot follow would let a turning door through)
+    keep = _unslipped(jj, tt, err, len(tracks), cfg)  # [O]
+    good = np.bincount(jj[keep], minlength=len(tracks)) >= cfg.min_frames  # [M] tracks left with enough frames
+    keep &= good[jj]
+    if not keep.all() and good.sum() >= cfg.min_tracks:
         remap = np.cumsum(good) - 1
         d, alpha, P, err = _solve(d, alpha, P[good], remap[jj[keep]], tt[keep], uv[keep], z[keep], K, c2w,
                                   cfg.px_sigma, cfg.depth_sigma, cfg.max_iter)
+    else:
+        good[:], keep[:] = True, True
     alpha[last + 1:] = alpha[last] + alpha0[last + 1:] - alpha0[last]  # the init's (small) steps after the window
     turn = float(np.degrees(np.arccos(np.clip(d @ d0, -1.0, 1.0))))
-    info.update({"used": int(good.sum()), "px_median": float(np.median(err)), "turn_deg": turn})
+    info.update({"used": int(good.sum()), "cut": int((~keep).sum()), "px_median": px_all,
+                 "px_median_kept": float(np.median(err)), "turn_deg": turn})
     if turn > cfg.max_turn_deg or info["px_median"] > cfg.max_px_median:
         return pm, info
     info["taken"] = True

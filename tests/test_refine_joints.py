@@ -124,3 +124,44 @@ def test_batched_search_scores_match_per_candidate_reference(door30):
             assert ref.max() > 0.3  # the grids reach poses the depth agrees with
     x, best = joint_search(src, src_n, d, q, "R", [phi[t] + np.radians(10)], cap.depth(t), K, cap.c2w_cv[t], solid=True)
     assert abs(np.degrees(x[0] - phi[t])) < 3.0 and best > 0.5  # measured 2.4 deg: the agreement band is 1.5 cm + 2 % wide
+
+
+def test_helical_search_ties_the_rise_to_the_turn(door30):
+    """joint_search with a pitch (a helical RT part after its tracks die) searches phi alone,
+    alpha = pitch * phi: with pitch 0 it finds what the R search finds on the door's frame 20
+    (within 1e-9), with pitch 0.05 m/rad its alpha is exactly 0.05 x its phi. A pitch with a
+    kind other than RT is an error."""
+    import pytest
+
+    from video2sim.icp import joint_search
+
+    cap, gt, d, q, phi, clouds = door30.cap, door30.gt, door30.d, door30.q, door30.phi, door30.clouds
+    src, src_n = mask_points(clouds[0], cap.c2w_cv[0], cap.gt_mask(0) == gt["id"])
+    t, start = 20, phi[20] + np.radians(10)
+    args = (cap.depth(t), cap.K, cap.c2w_cv[t])
+    x_r, s_r = joint_search(src, src_n, d, q, "R", [start], *args, solid=True)
+    x_h, s_h = joint_search(src, src_n, d, q, "RT", [start, 0.0], *args, solid=True, pitch=0.0)
+    assert abs(x_h[0] - x_r[0]) < 1e-9 and x_h[1] == 0.0 and abs(s_h - s_r) < 1e-9
+    x_p, _ = joint_search(src, src_n, d, q, "RT", [start, 0.05 * start], *args, solid=True, pitch=0.05)
+    assert abs(x_p[1] - 0.05 * x_p[0]) < 1e-12
+    with pytest.raises(ValueError, match="kind must be RT"):
+        joint_search(src, src_n, d, q, "R", [start], *args, pitch=0.05)
+
+
+def test_tracked_pitch_only_for_a_clear_helix():
+    """initialise._tracked_pitch: a seat rising 5 cm/rad with its turn (0.3 mm noise) gives its
+    pitch within 1 %; a rise that waits for the turn to end (a swivel chair's), one under the
+    type rule's 0.1 x radius, an R part or no turn give none."""
+    from video2sim.initialise import AxisConfig, _tracked_pitch
+
+    cfg = AxisConfig()
+    rng = np.random.default_rng(0)
+    phi = np.linspace(0.0, 1.0, 35)
+    helix = 0.05 * phi + rng.normal(0.0, 3e-4, 35)
+    p = _tracked_pitch("RT", phi, helix, 0.3, cfg)
+    assert p is not None and abs(p / 0.05 - 1.0) < 0.01, p
+    late = np.where(phi > 0.7, 0.2 * (phi - 0.7), 0.0)  # 6 cm once the turn is nearly done
+    assert _tracked_pitch("RT", phi, late, 0.3, cfg) is None
+    assert _tracked_pitch("RT", phi, 0.02 * phi, 0.3, cfg) is None  # 2 cm < 0.1 x 0.3 m
+    assert _tracked_pitch("R", phi, helix, 0.3, cfg) is None
+    assert _tracked_pitch("RT", np.zeros(35), helix, 0.3, cfg) is None

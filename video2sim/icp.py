@@ -244,7 +244,7 @@ def search_scores(src: np.ndarray, src_n: np.ndarray, direction, point, kind: st
 
 def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str, x_prev, depth: np.ndarray, K, c2w,
                  span=(np.radians(25.0), 0.06), steps: int = 51, tol_abs: float = 0.015, tol_rel: float = 0.02,
-                 min_gain: float = 0.05, solid: bool = False):
+                 min_gain: float = 0.05, solid: bool = False, pitch: float | None = None):
     """Joint value(s) of one frame by exhaustive search around ``x_prev`` ([phi], [alpha] or
     [phi, alpha]): each candidate carries the part's frame-0 points src [P, 3] (normals
     src_n [P, 3]) to the frame, where front-facing points score +1 if the frame's depth agrees
@@ -253,7 +253,8 @@ def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
     ``min_gain`` (a fraction of the points). Robust where local point-to-plane fits fall
     into wrong minima. With ``solid``, seeing through a point counts against a candidate
     whether or not the point faces the camera (a part turned away still occupies its place):
-    otherwise a pose that turns the part away from the camera is never contradicted.
+    otherwise a pose that turns the part away from the camera is never contradicted. With
+    ``pitch`` (kind RT, a helical part), only phi is searched and alpha = pitch * phi.
     Returns (x, best score per point)."""
     x_prev = np.atleast_1d(np.asarray(x_prev, float))
 
@@ -268,10 +269,14 @@ def joint_search(src: np.ndarray, src_n: np.ndarray, direction, point, kind: str
             k += 1
         if kind in ("T", "RT"):
             axes.append(np.linspace(centre[k] - half[1], centre[k] + half[1], n))
+        if pitch is not None:  # alpha follows phi
+            return np.stack([axes[0], pitch * axes[0]], 1)
         mesh = np.meshgrid(*axes, indexing="ij")
         return np.stack([m.ravel() for m in mesh], 1)
 
-    n1 = steps if kind != "RT" else 21
+    if pitch is not None and kind != "RT":
+        raise ValueError(f"a pitch ties alpha to phi: kind must be RT, not {kind}")
+    n1 = steps if kind != "RT" or pitch is not None else 21
     cands = grid(x_prev, span, n1)
     s = score(cands)
     best = cands[np.argmax(s)]

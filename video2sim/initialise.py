@@ -163,20 +163,25 @@ def _type_by_depth(simple: list[str], d, q, phi_d: dict, alpha_d: dict, X0: np.n
     part's frame-0 points X0 [G, 3] is kept; RT must beat the best simpler type by
     cfg.rt_min_gain. The tracks die early on a turning part (a lift chair's seat rises 3 cm
     while they live, 7 cm by the end); depth sees the whole video."""
-    motions = {k: _complete_motion(k, d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, np.random.default_rng(seed))
-               for k in simple + ["RT"]}
+    motions = {k: _complete_motion(k, d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, np.random.default_rng(seed),
+                                   helical=False) for k in simple + ["RT"]}
     score = dict(zip(motions, _depth_scores_at(X0, list(motions.values()), clouds, K, c2w)))
     best = max(simple, key=score.get)
-    return motions["RT"] if score["RT"] > score[best] + cfg.rt_min_gain else motions[best]
+    if score["RT"] <= score[best] + cfg.rt_min_gain:
+        return motions[best]
+    # the type from the free search (monocular depth scores a seat's helical rise below R by a hair); the
+    # motion along the tracked frames' helix where they have one
+    return _complete_motion("RT", d, q, phi_d, alpha_d, X0, radius, n, cfg, clouds, K, c2w, np.random.default_rng(seed))
 
 
 def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, radius: float, n: int,
-                     cfg: AxisConfig, clouds, K, c2w, rng) -> PartMotion:
+                     cfg: AxisConfig, clouds, K, c2w, rng, helical: bool = True) -> PartMotion:
     """A part's motion of type mt from the axis (d, q) fitted to its tracked frames, with joint
     values phi_d / alpha_d {t: value} there: interpolated inside gaps; with ``clouds``, searched
     along the axis in the frames after the last tracked one and the axis refined against every
     frame's depth from its frame-0 points X0 [G, 3]; oriented (opening positive); the pitch
-    of an RT part when its slide follows its turn."""
+    of an RT part when its slide follows its turn. With ``helical``, an RT part whose tracked
+    frames follow a helix is searched along it after them (_tracked_pitch)."""
     frames = sorted(phi_d)
     phi = _fill_frames(np.array([0.0] + [phi_d.get(t, 0.0) for t in range(1, n)]), frames, n)
     alpha = _fill_frames(np.array([0.0] + [alpha_d.get(t, 0.0) for t in range(1, n)]), frames, n)
@@ -196,10 +201,12 @@ def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, 
         v_phi = np.abs(np.diff(phi[: last_tracked + 1])).max(initial=0.0)
         v_alpha = np.abs(np.diff(alpha[: last_tracked + 1])).max(initial=0.0)
         span = (float(np.clip(3 * v_phi, np.radians(3.0), np.radians(25.0))), float(np.clip(3 * v_alpha, 0.01, 0.06)))
+        helix = _tracked_pitch(mt, phi[: last_tracked + 1], alpha[: last_tracked + 1], radius, cfg) if helical else None
         for t in range(last_tracked + 1, n):  # tracks lost: search along the axis
-            _search_joint(src, src_n, d, q, mt, phi, alpha, t, t - 1, clouds, K, c2w, span=span)
+            _search_joint(src, src_n, d, q, mt, phi, alpha, t, t - 1, clouds, K, c2w, span=span, pitch=helix)
         if cfg.refine_joints and mt != "T":  # a drawer's front cannot tell a tilted slide from a straight one: its tracks can
-            d, q, phi, alpha = _refine_with_joints(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w, span, last_tracked)
+            d, q, phi, alpha = _refine_with_joints(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w, span, last_tracked,
+                                                   helix)
         else:
             d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
     d, phi, alpha = _orient(d, phi, alpha, mt)
@@ -212,12 +219,26 @@ def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, 
     return PartMotion(mt, d, q, phi, alpha, pitch, radius)
 
 
+def _tracked_pitch(mt: str, phi: np.ndarray, alpha: np.ndarray, radius: float, cfg: AxisConfig) -> float | None:
+    """The pitch of an RT part whose tracked frames (joint values phi, alpha [T]) rise with its
+    turn, by a rise the type rule counts (alpha_min_frac x radius) and within the helical
+    fit's tolerance (pitch_rms_frac, 1 cm); else None. After its tracks die such a part (a
+    lift chair's seat) is searched along the helix: searched free against monocular depth,
+    liftchair_mono_s1's seat sank 9 cm over the last third while it rose 2.4 cm."""
+    if mt != "RT" or float(phi @ phi) < 1e-12 or np.abs(alpha).max() < cfg.alpha_min_frac * radius:
+        return None
+    p = float(phi @ alpha / (phi @ phi))
+    rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
+    return p if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()) else None
+
+
 def _refine_with_joints(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.ndarray, clouds, K, c2w, span,
-                        last_tracked: int):
+                        last_tracked: int, pitch: float | None = None):
     """Axis (d, q) and joint values phi / alpha [N] refined together against the depth of the
     frames where the part shows (icp.refine_screw_joints); the frames after the last of those
     and after the last tracked one (the part turned away or out of view, its joint values
-    searched along the old axis) are searched again along the new axis. Kept only if
+    searched along the old axis) are searched again along the new axis (a helical part's along
+    its helix: ``pitch``, _tracked_pitch). Kept only if
     every frame's depth agrees at least as well as with the axis refined alone
     (icp.refine_screw, joint values held). Returns (d, q, phi, alpha)."""
     from video2sim.icp import refine_screw, refine_screw_joints
@@ -225,7 +246,7 @@ def _refine_with_joints(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.nd
     d1, q1, phi1, alpha1, seen, scale = refine_screw_joints(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
     if seen:
         for t in range(max(max(seen), last_tracked) + 1, len(phi)):
-            _search_joint(src, src_n, d1, q1, mt, phi1, alpha1, t, t - 1, clouds, K, c2w, span=span)
+            _search_joint(src, src_n, d1, q1, mt, phi1, alpha1, t, t - 1, clouds, K, c2w, span=span, pitch=pitch)
     d0, q0 = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
     M1 = PartMotion(mt, d1, q1, phi1, alpha1, None, 0.0).transforms()
     M0 = PartMotion(mt, d0, q0, phi, alpha, None, 0.0).transforms()
@@ -238,7 +259,8 @@ def _refine_with_joints(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.nd
 def _search_joint(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.ndarray, t: int, t_from: int,
                   clouds, K, c2w, **search) -> None:
     """Frame t's joint value(s) searched along the axis (d, q) near frame ``t_from``'s,
-    written into phi / alpha [N] in place."""
+    written into phi / alpha [N] in place (``pitch=p`` in search: a helical RT part's
+    alpha follows p * phi, icp.joint_search)."""
     from video2sim.icp import joint_search
 
     x_prev = {"R": [phi[t_from]], "T": [alpha[t_from]], "RT": [phi[t_from], alpha[t_from]]}[mt]

@@ -141,6 +141,26 @@ def test_threads_do_not_change_the_result():
         assert rel_err(a, b) < 1e-5  # per-thread partial sums are added in another order
 
 
+def test_a_backward_is_repeatable_run_to_run():
+    """Same inputs, same thread count (3): the gradients are bitwise equal over 6 runs. Each
+    thread sums its tiles' gradients into its own buffer; handed out by an atomic counter, the
+    tiles went to whichever thread was free, the sums' order changed from run to run, and a
+    1000-iteration optimisation with identical inputs ended 0.07 vs 0.32 deg apart on a drawer."""
+    w, h = 96, 64
+    scene = surface_scene(3000, w, h, seed=7)
+    params = [t.clone().requires_grad_(True) for t in scene[:6]]
+    grads = []
+    for _ in range(6):
+        for p in params:
+            p.grad = None
+        out = render(*params, scene[6], w, h, backend="cpp", num_threads=3)
+        (out["rgb"].sum() + out["depth"].sum() + out["normal"].sum()).backward()
+        grads.append([p.grad.clone() for p in params])
+    for g in grads[1:]:
+        for a, b in zip(grads[0], g):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
 def test_fallback_without_compiler_warns_once_and_uses_reference(monkeypatch):
     monkeypatch.setattr(_cpp, "_ext", None)
     monkeypatch.setattr(_cpp, "_tried", False)

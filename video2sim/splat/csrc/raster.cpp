@@ -10,7 +10,8 @@
 // - tiles are binned with an exact ellipse-rectangle test (min of the conic's
 //   quadratic over the tile) plus the low-pass filter disc;
 // - threads: an own std::thread pool per call with an atomic work counter (no OpenMP,
-//   no at::parallel_for); gradients go to per-thread buffers, summed afterwards.
+//   no at::parallel_for); gradients go to per-block buffers (fixed blocks of tiles, so the
+//   sums are the same on every run), summed afterwards.
 // Everything is templated on the scalar type (float for speed, double for gradcheck).
 
 #include <torch/extension.h>
@@ -141,9 +142,14 @@ template <typename S, typename V> inline __attribute__((always_inline)) S hsum(c
     return c[0] + c[1];
 }
 
+// raster_bwd's gradient buffers per thread: each sums one fixed block of tiles (repeatable
+// sums); two blocks per thread, handed out dynamically, keep the threads evenly busy.
+constexpr int BLOCKS_PER_THREAD = 2;
+
 // ---------------------------------------------------------------- thread pool
 // Runs fn(thread_id, item) for item in [0, n) on nthreads own threads, items handed out
-// dynamically by an atomic counter (tiles have very different costs).
+// dynamically by an atomic counter (tiles have very different costs). fn must not make
+// its result depend on which thread ran an item (raster_bwd sums per block, not per thread).
 void parallel_items(int nthreads, int64_t n, const std::function<void(int, int64_t)> &fn, int64_t grain = 1) {
     if (n <= 0) return;
     nthreads = std::max(1, std::min<int>(nthreads, (int)((n + grain - 1) / grain)));
@@ -499,8 +505,7 @@ void raster_bwd(const S *proj, const std::vector<int32_t> &offsets, const std::v
     typedef typename VT<S>::type V;
     const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE;
     const int64_t HW = (int64_t)H * W;
-    parallel_items(nthreads, (int64_t)tw * th, [&](int tid, int64_t t) {
-        S *gout = gbuf[tid].data();
+    auto tile = [&](S *gout, int64_t t) {
         const int tx = t % tw, ty = t / tw;
         const int x0 = tx * TILE, y0 = ty * TILE;
         const int nrows = std::min(TILE, H - y0), ncols = std::min(TILE, W - x0);
@@ -602,6 +607,23 @@ void raster_bwd(const S *proj, const std::vector<int32_t> &offsets, const std::v
                                       &gr22, &gmx, &gmy, &go, &gcr, &gcg, &gcb, &gnx, &gny, &gnz};
             for (int c = 0; c < GSTRIDE; ++c) go_[c] += hsum<S>(*accs[c]);
         }
+    };
+    // Each buffer gbuf[b] takes one contiguous block of tiles, of about equal cost (the splats
+    // binned there, plus one per tile), in tile order: which tiles a buffer sums, and in what
+    // order, is the same on every run. (Tiles handed out one by one to whichever thread was
+    // free made the sums' order, and so a whole optimisation, differ between runs.)
+    const int64_t ntl = (int64_t)tw * th;
+    const int nb = std::max(1, std::min<int>((int)gbuf.size(), (int)ntl));
+    std::vector<int64_t> cut(nb + 1, ntl);
+    cut[0] = 0;
+    const double total = double(offsets[ntl]) + double(ntl);
+    int64_t t = 0;
+    for (int b = 1; b < nb; ++b) {
+        while (t < ntl && double(offsets[t]) + double(t) < total * b / nb) ++t;
+        cut[b] = t;
+    }
+    parallel_items(nthreads, nb, [&](int, int64_t b) {
+        for (int64_t k = cut[b]; k < cut[b + 1]; ++k) tile(gbuf[b].data(), k);
     });
 }
 
@@ -767,11 +789,12 @@ std::vector<torch::Tensor> backward(torch::Tensor gimg, torch::Tensor means, tor
     AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "splat_backward", [&] {
         PhaseTimer pt;
         const int nt = std::max<int>(1, (int)nthreads);
-        std::vector<std::vector<scalar_t>> gbuf(nt, std::vector<scalar_t>(GSTRIDE * N, scalar_t(0)));
+        const int nbuf = nt == 1 ? 1 : BLOCKS_PER_THREAD * nt;  // raster_bwd's blocks
+        std::vector<std::vector<scalar_t>> gbuf(nbuf, std::vector<scalar_t>(GSTRIDE * N, scalar_t(0)));
         raster_bwd<scalar_t>(proj.data_ptr<scalar_t>(), offsets, ids, (int)W, (int)H, bg.data_ptr<scalar_t>(),
                              img.data_ptr<scalar_t>(), aux.data_ptr<scalar_t>(), gimg.data_ptr<scalar_t>(), N, gbuf, nt);
         pt.mark("raster bwd");
-        for (int t = 1; t < nt; ++t) {
+        for (int t = 1; t < nbuf; ++t) {
             scalar_t *a = gbuf[0].data();
             const scalar_t *b = gbuf[t].data();
             for (int64_t i = 0; i < GSTRIDE * N; ++i) a[i] += b[i];

@@ -210,26 +210,28 @@ def _complete_motion(mt: str, d, q, phi_d: dict, alpha_d: dict, X0: np.ndarray, 
         else:
             d, q = refine_screw(src, src_n, d, q, mt, phi, alpha, clouds, K, c2w)
     d, phi, alpha = _orient(d, phi, alpha, mt)
-    pitch = None
-    if mt == "RT" and np.abs(phi).max() > 1e-6:
-        p = float(phi @ alpha / (phi @ phi))
-        rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
-        if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()):
-            pitch = p
+    pitch = _helix_pitch(phi, alpha, cfg) if mt == "RT" and np.abs(phi).max() > 1e-6 else None
     return PartMotion(mt, d, q, phi, alpha, pitch, radius)
+
+
+def _helix_pitch(phi: np.ndarray, alpha: np.ndarray, cfg: AxisConfig) -> float | None:
+    """alpha ~ pitch x phi through the origin (joint values phi, alpha [T], phi not all 0):
+    the pitch where the rms residual is within cfg.pitch_rms_frac x max|alpha| and 1 cm
+    (helical), else None (two independent joints)."""
+    p = float(phi @ alpha / (phi @ phi))
+    rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
+    return p if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()) else None
 
 
 def _tracked_pitch(mt: str, phi: np.ndarray, alpha: np.ndarray, radius: float, cfg: AxisConfig) -> float | None:
     """The pitch of an RT part whose tracked frames (joint values phi, alpha [T]) rise with its
     turn, by a rise the type rule counts (alpha_min_frac x radius) and within the helical
-    fit's tolerance (pitch_rms_frac, 1 cm); else None. After its tracks die such a part (a
+    fit's tolerance (_helix_pitch); else None. After its tracks die such a part (a
     lift chair's seat) is searched along the helix: searched free against monocular depth,
     liftchair_mono_s1's seat sank 9 cm over the last third while it rose 2.4 cm."""
     if mt != "RT" or float(phi @ phi) < 1e-12 or np.abs(alpha).max() < cfg.alpha_min_frac * radius:
         return None
-    p = float(phi @ alpha / (phi @ phi))
-    rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
-    return p if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()) else None
+    return _helix_pitch(phi, alpha, cfg)
 
 
 def _refine_with_joints(src, src_n, d, q, mt: str, phi: np.ndarray, alpha: np.ndarray, clouds, K, c2w, span,

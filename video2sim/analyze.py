@@ -33,6 +33,7 @@ from video2sim.segment import (
     prune_parts,
     texture_image,
 )
+from video2sim.parallel import ParallelConfig, share_slide_directions
 from video2sim.slide_fit import SlideFitConfig, fit_slide
 from video2sim.small_parts import SmallPartConfig, find_small_parts
 
@@ -46,6 +47,8 @@ class InitConfig:
     small: SmallPartConfig = field(default_factory=SmallPartConfig)  # the small-part path (video2sim/small_parts.py)
     slide: SlideFitConfig = field(default_factory=SlideFitConfig)  # T directions from the tracks' pixels (slide_fit.py)
     hinges: HingeConfig = field(default_factory=HingeConfig)  # turning parts tested against their label's edges (hinges.py)
+    parallel: ParallelConfig = field(default_factory=ParallelConfig)  # parallel slides share a direction (parallel.py),
+    # the last step of `analyze` (init-only or full)
     flow_model: str | None = None
     # camera poses (video2sim/poses.py): estimated when the capture has none or when asked; then
     # pose_rounds - 1 re-estimations with the found moving parts (dilated) masked out, each
@@ -218,6 +221,13 @@ def init_rounds(cap: Capture, cfg: InitConfig, progress: bool = True):
         if not res.parts:  # nothing to mask out: another round would repeat this one
             break
         masks = moving_masks(res.labels, cfg.pose_mask_dilate_px)
+
+
+def share_parallel_slides(parts: list, labels0: np.ndarray, cfg: ParallelConfig) -> tuple[list, dict]:
+    """parallel.share_slide_directions with each part's frame-0 label pixels (labels0 [H, W],
+    part k = parts[k-1]) as its weight."""
+    weights = [float((labels0 == k).sum()) for k in range(1, len(parts) + 1)]
+    return share_slide_directions(parts, weights, cfg)
 
 
 def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None, capture: Path | None = None) -> None:

@@ -23,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--no-rend-loss", action="store_true", help="ablation: drop the rendering loss")
     p.add_argument("--no-normal-loss", action="store_true", help="ablation: drop the normal loss")
     p.add_argument("--no-motion-loss", action="store_true", help="ablation: drop the motion loss")
+    p.add_argument("--no-parallel-slides", action="store_true",
+                   help="keep each slide's own direction (by default slides that agree within 5 deg share their "
+                        "mean direction: video2sim/parallel.py)")
     p.add_argument("--flow-model", help="optional RAFT-style ONNX flow model (default: OpenCV DIS)")
     p.add_argument("--estimate-poses", action="store_true",
                    help="estimate the camera poses (RGB-D ICP, moving parts masked out after segmentation) instead "
@@ -60,16 +63,21 @@ def _open_input(args):
 
 
 def run(args) -> int:
-    from video2sim.analyze import InitConfig, run_init, write_analysis
+    from dataclasses import replace
+
+    from video2sim.analyze import InitConfig, run_init, share_parallel_slides, write_analysis
     from video2sim.errors import UserError
 
     t0 = time.perf_counter()
     cap = _open_input(args)
     init_cfg = InitConfig(flow_model=args.flow_model, estimate_poses=args.estimate_poses)
+    if args.no_parallel_slides:
+        init_cfg = replace(init_cfg, parallel=replace(init_cfg.parallel, enabled=False))
     if args.init_only:
         res = run_init(cap, init_cfg, progress=not args.quiet)
         if not res.parts:
             raise UserError("no moving part found: open the part further, or check depth and poses")
+        res.parts, res.preprocess["parallel_slides"] = share_parallel_slides(res.parts, res.labels[0], init_cfg.parallel)
         write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0}, capture=cap.root)
         parts = res.parts
     else:

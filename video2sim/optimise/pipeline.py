@@ -41,6 +41,24 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     return res
 
 
+def share_slides(res: OptimResult, cfg) -> None:
+    """Parallel slides of the optimised result share one direction (video2sim/parallel.py; in
+    place, res.stats["parallel_slides"]); the motions the Gaussians were trained under stay in
+    res.trained_parts, as after the polish."""
+    from video2sim.analyze import share_parallel_slides
+
+    labels0 = res.labels[0] if res.labels is not None else None
+    if labels0 is None or not res.parts:
+        res.stats["parallel_slides"] = {"groups": [], "turn_deg": {}}
+        return
+    parts, info = share_parallel_slides(res.parts, labels0, cfg)
+    if info["groups"]:
+        if getattr(res, "trained_parts", None) is None:
+            res.trained_parts = list(res.parts)
+        res.parts = parts
+    res.stats["parallel_slides"] = info
+
+
 def rendered_labels(cap, init_res, res: OptimResult) -> list[np.ndarray]:
     """Label maps [H, W] per frame at the capture's resolution in the retained parts' ids, rendered
     from the optimised scene under the motions its Gaussians were trained with (labels.py); the
@@ -192,5 +210,6 @@ def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: 
     cap = as_analysed(cap, init_res)
     cfg = for_depth(cfg, (init_res.preprocess or {}).get("depth_spread"))  # monocular-like depth: OptimConfig
     res = run_optimise(cap, init_res, cfg, progress)
+    share_slides(res, init_cfg.parallel)
     write_full(out, init_res, res, cfg, preset_name, {"total_s": time.perf_counter() - t0}, capture)
     return init_res, res

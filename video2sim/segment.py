@@ -64,9 +64,6 @@ class SegConfig:
     min_part_pixels: int = 40  # at frame 0, full resolution
     min_track_support: float = 0.3  # fraction of a group's own tracks its frame-0 label must keep
     texture_tol: float = 12.0  # grey levels: texture difference at which a depth agreement counts (1 + e^-1) / 2
-    in_plane_gate: bool = True  # a part's hypothesis that slides a pixel's point within its own plane by more than
-    # twice the depth tolerance earns that frame's agreement only where the static one visibly fails there
-    in_plane_normal_px: int = 3  # the normals of that test: from the frame's points box-filtered over this radius
     snap_edges: bool = True  # label borders re-cut along the image's edges at the end (boundaries.py)
 
 
@@ -463,40 +460,22 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
     hyps = [np.broadcast_to(np.eye(4), (n, 4, 4))] + list(motions)
     score = np.zeros((len(hyps), len(X)))
     static_through = np.zeros(len(X))
-    normal = None
-    if cfg.in_plane_gate:
-        from video2sim.icp import depth_normals
-
-        P = backproject(d, K, c2w[t]) * (d > 0)[..., None]  # [H, W, 3]: smoothed first, the depth's own
-        box = (2 * cfg.in_plane_normal_px + 1,) * 2  # noise turns per-pixel normals every way
-        wsum = cv2.boxFilter((d > 0).astype(np.float64), -1, box, normalize=False)
-        Ps = cv2.boxFilter(P, -1, box, normalize=False) / np.maximum(wsum, 1.0)[..., None]
-        normal = depth_normals(np.ascontiguousarray(Ps))[sel]  # [P, 3] world
-    Minvs = [np.linalg.inv(M[t]) for M in hyps]
-    for s in frames:
-        static_wrong = None  # [P] the static hypothesis visibly fails at frame s (seen through, or its texture moved)
-        for h, M in enumerate(hyps):
-            Y = apply(M[s] @ Minvs[h], X)
+    for h, M in enumerate(hyps):
+        Minv = np.linalg.inv(M[t])
+        for s in frames:
+            Y = apply(M[s] @ Minv, X)
             uv, z = project(Y, K, c2w[s])
             ds = _sample_depth(depths[s], uv)
             tol = cfg.depth_abs + cfg.depth_rel * z
             seen = np.isfinite(ds) & (z > 0)
             agree = (seen & (np.abs(ds - z) < tol)).astype(np.float64)
-            tex_f = 1.0
             if tex_t is not None:  # a surface sliding in its own plane agrees in depth: its texture must follow
                 dt = np.nan_to_num(_sample_depth(textures[s], uv) - tex_t, nan=0.0)
-                tex_f = 0.5 + 0.5 * np.exp(-((dt / cfg.texture_tol) ** 2))
+                agree *= 0.5 + 0.5 * np.exp(-((dt / cfg.texture_tol) ** 2))
             through = seen & (ds > z + tol)  # free space where the point should be
+            score[h] += agree - 2.0 * through
             if h == 0:
                 static_through += through
-                static_wrong = through | ((agree > 0) & (np.asarray(tex_f) < 0.75))
-            elif normal is not None:
-                # moved within its own plane (a floor or a cabinet top turned about a vertical hinge): depth agrees
-                # wherever it lands, so the agreement says something only where static visibly fails
-                disp = Y - X
-                slid = (np.abs(np.einsum("pi,pi->p", disp, normal)) < tol) & (np.linalg.norm(disp, axis=1) > 2 * tol)
-                agree *= np.where(slid & ~static_wrong, 0.0, 1.0)
-            score[h] += agree * tex_f - 2.0 * through
     order = np.sort(score, axis=0)
     best = np.argmax(score, axis=0)
     margin = order[-1] - order[-2]

@@ -218,9 +218,9 @@ def _helix_pitch(phi: np.ndarray, alpha: np.ndarray, cfg: AxisConfig) -> float |
     """alpha ~ pitch x phi through the origin (joint values phi, alpha [T], phi not all 0):
     the pitch where the rms residual is within cfg.pitch_rms_frac x max|alpha| and 1 cm
     (helical), else None (two independent joints)."""
-    p = float(phi @ alpha / (phi @ phi))
-    rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
-    return p if rms <= min(0.01, cfg.pitch_rms_frac * np.abs(alpha).max()) else None
+    from video2sim.screw import fit_pitch
+
+    return fit_pitch(phi, alpha, cfg.pitch_rms_frac, 0.01)[0]
 
 
 def _tracked_pitch(mt: str, phi: np.ndarray, alpha: np.ndarray, radius: float, cfg: AxisConfig) -> float | None:

@@ -141,3 +141,17 @@ def fit_axis_to_transforms(Ts: dict, centroid: np.ndarray, kind: str):
         b.append(Ts[t][:3, 3] - alpha[t] * d)
     q = np.linalg.lstsq(np.concatenate(A), np.concatenate(b), rcond=None)[0]
     return d, q, phi, alpha
+
+
+def fit_pitch(phi: np.ndarray, alpha: np.ndarray, rms_frac: float, rms_max: float) -> tuple[float | None, float]:
+    """alpha ~ pitch phi through the origin over frames (phi, alpha [N]). Returns (pitch or None
+    when the fit is poor, i.e. two independent joints, rms residual in metres): helical where
+    the rms residual is within rms_frac x max|alpha| and rms_max. The initialisation
+    (initialise._helix_pitch) and the optimiser's judgement (optimise.train) share it; here,
+    not under optimise/, so that `--init-only` does not import torch."""
+    if float(phi @ phi) < 1e-12:
+        return None, float("inf")
+    p = float(phi @ alpha / (phi @ phi))
+    rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
+    good = rms <= min(rms_max, rms_frac * float(np.abs(alpha).max()))
+    return (p if good else None), rms

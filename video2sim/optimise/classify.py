@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from video2sim.screw import fit_pitch  # noqa: F401  (re-exported: train and the tests import it from here)
+
 
 def enclosing_radius(points: np.ndarray) -> float:
     """Radius of (approximately) the smallest sphere enclosing points [M, 3]: Ritter's
@@ -63,12 +65,3 @@ def decide(phi: np.ndarray, alpha: np.ndarray, radius: float, explained: dict, p
     return {(True, False): "T", (False, True): "R", (True, True): "RT"}[(slide, rot)]
 
 
-def fit_pitch(phi: np.ndarray, alpha: np.ndarray, rms_frac: float, rms_max: float) -> tuple[float | None, float]:
-    """alpha ~ pitch phi through the origin over frames (phi, alpha [N]). Returns (pitch or None
-    when the fit is poor, i.e. two independent joints, rms residual in metres)."""
-    if float(phi @ phi) < 1e-12:
-        return None, float("inf")
-    p = float(phi @ alpha / (phi @ phi))
-    rms = float(np.sqrt(np.mean((alpha - p * phi) ** 2)))
-    good = rms <= min(rms_max, rms_frac * float(np.abs(alpha).max()))
-    return (p if good else None), rms

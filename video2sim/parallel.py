@@ -30,7 +30,7 @@ class ParallelConfig:
     enabled: bool = True
     max_deg: float = 5.0  # slides whose directions all agree within this share one. Bench (session 19, fast):
     # the 6 drawers of drawer_mono_s1 lie within 3.05 deg of each other, of drawer_sensor_s0 within 0.57; their
-    # mean AE, mono 0.93 -> 0.28, sensor 0.25 -> 0.12 deg
+    # mean AE, mono 0.93 -> 0.32, sensor 0.25 -> 0.13 deg (3 deg would split the mono group)
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:

@@ -24,6 +24,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from video2sim.metrics import axis_angle_deg
+
 
 @dataclass
 class ParallelConfig:
@@ -33,11 +35,6 @@ class ParallelConfig:
     # mean AE, mono 0.93 -> 0.32, sensor 0.25 -> 0.13 deg (3 deg would split the mono group)
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    c = abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b))
-    return float(np.degrees(np.arccos(min(1.0, c))))
-
-
 def parallel_groups(directions: list[np.ndarray], weights: list[float], max_deg: float) -> list[list[int]]:
     """Directions K x [3] (sign-free), weights [K] -> groups of indices (complete linkage,
     heaviest first): each index joins the first group whose every member lies within
@@ -45,7 +42,7 @@ def parallel_groups(directions: list[np.ndarray], weights: list[float], max_deg:
     groups: list[list[int]] = []
     for i in sorted(range(len(directions)), key=lambda i: -weights[i]):
         for g in groups:
-            if all(_angle_deg(directions[i], directions[j]) <= max_deg for j in g):
+            if all(axis_angle_deg(directions[i], directions[j]) <= max_deg for j in g):
                 g.append(i)
                 break
         else:
@@ -75,6 +72,6 @@ def share_slide_directions(parts: list, weights: list[float], cfg: ParallelConfi
             k = slides[i]
             d = mean * np.sign(mean @ dirs[i])
             out[k] = replace(parts[k], direction=d)
-            info["turn_deg"][str(k + 1)] = _angle_deg(d, dirs[i])
+            info["turn_deg"][str(k + 1)] = axis_angle_deg(d, dirs[i])
         info["groups"].append(sorted(slides[i] + 1 for i in g))
     return out, info

@@ -47,13 +47,9 @@ def share_slides(res: OptimResult, cfg) -> None:
     res.trained_parts, as after the polish."""
     from video2sim.analyze import share_parallel_slides
 
-    labels0 = res.labels[0] if res.labels is not None else None
-    if labels0 is None or not res.parts:
-        res.stats["parallel_slides"] = {"groups": [], "turn_deg": {}}
-        return
-    parts, info = share_parallel_slides(res.parts, labels0, cfg)
+    parts, info = share_parallel_slides(res.parts, res.labels[0], cfg)  # res.labels: run_optimise renders them
     if info["groups"]:
-        if getattr(res, "trained_parts", None) is None:
+        if res.trained_parts is None:
             res.trained_parts = list(res.parts)
         res.parts = parts
     res.stats["parallel_slides"] = info

@@ -176,3 +176,25 @@ def test_run_on_a_static_video_stops_with_one_line_and_no_done(synth_capture, tm
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no moving part" in err, err
     assert not (out / "DONE").exists() and not (out / "analysis").exists() and not (out / "asset").exists()
+
+
+def test_run_passes_no_parallel_slides_to_analyze(monkeypatch, tmp_path):
+    """`run --no-parallel-slides` reaches the analyze stage's command line, which parses it;
+    without it the flag is absent."""
+    import video2sim.run as run_mod
+    from video2sim.cli import build_parser
+
+    seen = []
+
+    def record(inp, out, opts, force=False):  # stands in for the pipeline: only its options matter here
+        seen.append(opts)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(run_mod, "run_pipeline", record)
+    for extra in ([], ["--no-parallel-slides"]):
+        with pytest.raises(SystemExit):
+            main(["run", str(tmp_path), "--out", str(tmp_path / "o"), *extra])
+    plain, off = (o.analyze_argv(Path("cap"), Path("out")) for o in seen)
+    assert "--no-parallel-slides" not in plain and "--no-parallel-slides" in off
+    assert build_parser().parse_args(off).no_parallel_slides is True
+    assert build_parser().parse_args(plain).no_parallel_slides is False

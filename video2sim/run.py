@@ -66,6 +66,7 @@ class RunOptions:
     iterations: int | None = None
     flow_model: str | None = None
     estimate_poses: bool = False  # analyze --estimate-poses
+    parallel_slides: bool = True  # False: analyze --no-parallel-slides
     formats: str = "urdf,mjcf,usd,sdf"
     collision: str = "coacd"
     iou_min: float | None = None
@@ -84,6 +85,8 @@ class RunOptions:
             argv += ["--flow-model", self.flow_model]
         if self.estimate_poses:
             argv.append("--estimate-poses")
+        if not self.parallel_slides:
+            argv.append("--no-parallel-slides")
         if not self.progress:
             argv.append("--quiet")
         return argv
@@ -184,7 +187,8 @@ def run_pipeline(input_path: str | Path, out: str | Path, opts: RunOptions | Non
     keys["analyze"] = _hash("analyze", code_version(), input_fingerprint(src, kind, opts.input_options),
                             opts.init_only, opts.preset,
                             opts.device, opts.iterations, opts.flow_model,
-                            *(("estimate_poses",) if opts.estimate_poses else ()))
+                            *(("estimate_poses",) if opts.estimate_poses else ()),
+                            *(() if opts.parallel_slides else ("no_parallel_slides",)))
     keys["export"] = _hash("export", keys["analyze"], opts.formats, opts.collision)
     keys["check"] = _hash("check", keys["export"], opts.iou_min)
     from video2sim.report import REPORT_VERSION

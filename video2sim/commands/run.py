@@ -23,6 +23,8 @@ def register(sub) -> None:
     p.add_argument("--flow-model", help="optional RAFT-style ONNX flow model (default: OpenCV DIS)")
     p.add_argument("--estimate-poses", action="store_true",
                    help="analyze --estimate-poses: estimate the camera poses instead of using the capture's")
+    p.add_argument("--no-parallel-slides", action="store_true",
+                   help="keep each slide's own direction (analyze --no-parallel-slides)")
     p.add_argument("--formats", default="urdf,mjcf,usd,sdf", help="asset formats to write")
     p.add_argument("--collision", default="coacd", choices=("coacd", "vhacd", "hull"),
                    help="convex decomposition of the collision meshes (hull is fastest)")
@@ -39,7 +41,8 @@ def run(args) -> int:
 
     inputs = input_options(args)
     opts = RunOptions(init_only=args.init_only, preset=args.preset, device=args.device, iterations=args.iterations,
-                      flow_model=args.flow_model, estimate_poses=args.estimate_poses, formats=args.formats,
+                      flow_model=args.flow_model, estimate_poses=args.estimate_poses,
+                      parallel_slides=not args.no_parallel_slides, formats=args.formats,
                       collision=args.collision,
                       iou_min=args.iou_min, input_options=inputs, progress=not args.quiet)
     res = run_pipeline(args.input, args.out, opts, force=args.force)

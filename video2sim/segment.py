@@ -61,7 +61,6 @@ class SegConfig:
     depth_rel: float = 0.02  # of depth
     region_dilate_px: int = 15
     grow_rounds: int = 2  # frame-0 labels re-tested in a region grown from themselves (grow_labels)
-    ambiguous_rounds: int = 1  # rounds of the ambiguous pixels' fill from decided neighbours (hypothesis_labels)
     min_part_pixels: int = 40  # at frame 0, full resolution
     min_track_support: float = 0.3  # fraction of a group's own tracks its frame-0 label must keep
     texture_tol: float = 12.0  # grey levels: texture difference at which a depth agreement counts (1 + e^-1) / 2
@@ -487,28 +486,21 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
     lab[conf] = best[conf]
     labels[sel] = lab
     # ambiguous pixels (two hypotheses explain the pixel equally, e.g. next to a hinge): the
-    # label of their confident neighbours, if that label explains them no worse than static;
-    # cfg.ambiguous_rounds times, each round's new labels the next round's neighbours (a strip
-    # along a hinge, where the part barely moves, is filled from the part's confident side)
-    decided = np.zeros(d.shape, bool)
-    decided[sel] = conf
-    idx = np.flatnonzero(sel.ravel())
-    open_ = ~conf  # [P] ambiguous, not yet filled
-    for _ in range(cfg.ambiguous_rounds):
-        if not open_.any():
-            break
-        counts = np.stack([cv2.boxFilter(((labels == k) & decided).astype(np.float32), -1, (7, 7), normalize=False)
+    # label of their confident neighbours, if that label explains them no worse than static
+    confident = np.zeros(d.shape, bool)
+    confident[sel] = conf
+    amb = sel & ~confident
+    if amb.any():
+        counts = np.stack([cv2.boxFilter(((labels == k) & confident).astype(np.float32), -1, (7, 7), normalize=False)
                            for k in range(len(hyps))])
-        cand = np.argmax(counts, axis=0).ravel()[idx[open_]]
-        pts = np.flatnonzero(open_)
-        ok = (counts.sum(0).ravel()[idx[open_]] > 0) & (score[cand, pts] >= score[0, pts])
-        if not ok.any():
-            break
+        cand = np.argmax(counts, axis=0)
+        idx = np.flatnonzero(sel.ravel())
+        amb_pts = ~conf
+        c = cand.ravel()[idx[amb_pts]]
+        ok = (counts.sum(0).ravel()[idx[amb_pts]] > 0) & (score[c, np.flatnonzero(amb_pts)] >= score[0, np.flatnonzero(amb_pts)])
         flat = labels.ravel()
-        flat[idx[pts[ok]]] = cand[ok]
+        flat[idx[amb_pts][ok]] = c[ok]
         labels = flat.reshape(labels.shape)
-        decided.ravel()[idx[pts[ok]]] = True
-        open_[pts[ok]] = False
     return labels
 
 

@@ -54,3 +54,27 @@ def test_groups_are_complete_linkage_and_can_be_switched_off():
     parts = [_slide(d) for d in dirs]
     out, info = share_slide_directions(parts, [1.0, 1.0, 1.0], ParallelConfig(enabled=False))
     assert info["groups"] == [] and all(a is b for a, b in zip(parts, out))
+
+
+def test_init_only_analysis_ends_with_the_step(monkeypatch):
+    """analyze_init_only (what `analyze --init-only` runs) applies the step to run_init's parts,
+    weighted by their frame-0 label pixels (3:1 here), and records it in preprocess; a result
+    without parts is a one-line UserError."""
+    import pytest
+
+    import video2sim.analyze as an
+    from video2sim.errors import UserError
+
+    z, x = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    lab0 = np.zeros((4, 8), int)
+    lab0[:, :6], lab0[:, 6:] = 1, 2  # 24 and 8 pixels
+    parts = [_slide(_tilted(z, 0.0, x)), _slide(_tilted(z, 2.0, x))]
+    res = an.InitResult(list(parts), [lab0], {}, {}, {})
+    monkeypatch.setattr(an, "run_init", lambda cap, cfg, progress=True: res)
+    out = an.analyze_init_only(None, an.InitConfig(), progress=False)
+    assert out.preprocess["parallel_slides"]["groups"] == [[1, 2]]
+    assert axis_angle_deg(out.parts[0].direction, _tilted(z, 0.5, x)) < 0.01  # (3 * 0 + 1 * 2) / 4 deg
+    assert axis_angle_deg(out.parts[1].direction, out.parts[0].direction) < 1e-9
+    monkeypatch.setattr(an, "run_init", lambda cap, cfg, progress=True: an.InitResult([], [lab0], {}, {}, {}))
+    with pytest.raises(UserError, match="no moving part found"):
+        an.analyze_init_only(None, an.InitConfig(), progress=False)

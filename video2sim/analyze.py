@@ -223,6 +223,17 @@ def init_rounds(cap: Capture, cfg: InitConfig, progress: bool = True):
         masks = moving_masks(res.labels, cfg.pose_mask_dilate_px)
 
 
+def analyze_init_only(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult:
+    """`analyze --init-only`: :func:`run_init`, then its last step (parallel slides share one
+    direction, preprocess.parallel_slides), as the full analysis ends with it after the
+    optimisation (optimise.pipeline.share_slides). Raises UserError when no part moves."""
+    res = run_init(cap, cfg, progress)
+    if not res.parts:
+        raise UserError("no moving part found: open the part further, or check depth and poses")
+    res.parts, res.preprocess["parallel_slides"] = share_parallel_slides(res.parts, res.labels[0], cfg.parallel)
+    return res
+
+
 def share_parallel_slides(parts: list, labels0: np.ndarray, cfg: ParallelConfig) -> tuple[list, dict]:
     """parallel.share_slide_directions with each part's frame-0 label pixels (labels0 [H, W],
     part k = parts[k-1]) as its weight."""

@@ -65,7 +65,7 @@ def _open_input(args):
 def run(args) -> int:
     from dataclasses import replace
 
-    from video2sim.analyze import InitConfig, run_init, share_parallel_slides, write_analysis
+    from video2sim.analyze import InitConfig, analyze_init_only, write_analysis
     from video2sim.errors import UserError
 
     t0 = time.perf_counter()
@@ -74,10 +74,7 @@ def run(args) -> int:
     if args.no_parallel_slides:
         init_cfg = replace(init_cfg, parallel=replace(init_cfg.parallel, enabled=False))
     if args.init_only:
-        res = run_init(cap, init_cfg, progress=not args.quiet)
-        if not res.parts:
-            raise UserError("no moving part found: open the part further, or check depth and poses")
-        res.parts, res.preprocess["parallel_slides"] = share_parallel_slides(res.parts, res.labels[0], init_cfg.parallel)
+        res = analyze_init_only(cap, init_cfg, progress=not args.quiet)
         write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0}, capture=cap.root)
         parts = res.parts
     else:

@@ -78,3 +78,48 @@ def test_init_only_analysis_ends_with_the_step(monkeypatch):
     monkeypatch.setattr(an, "run_init", lambda cap, cfg, progress=True: an.InitResult([], [lab0], {}, {}, {}))
     with pytest.raises(UserError, match="no moving part found"):
         an.analyze_init_only(None, an.InitConfig(), progress=False)
+
+
+def test_parallel_hinges_share_a_direction_turned_about_their_point_nearest_the_part():
+    """Three door hinges 1-2 deg off the vertical (one stored with the other sign) share their
+    weighted mean direction; each line turns about its point nearest its part's centre, which
+    stays on it to 1e-9 m, and keeps its sign and angles; a seat's RT axis and a slide are left
+    alone, and cfg.hinges False changes nothing. hinge_start wires it with frame-0 label
+    pixels and track medians under monocular-like depth only, and leaves the InitResult it was
+    given untouched."""
+    from video2sim.analyze import InitResult
+    from video2sim.optimise.pipeline import hinge_start
+    from video2sim.parallel import share_hinge_directions
+
+    z, x, y = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    phi = np.linspace(0, 1.2, 10)
+    dirs = [_tilted(z, 1.0, x), _tilted(z, 2.0, y), -_tilted(z, 1.5, (x + y) / np.linalg.norm(x + y))]
+    points = [np.array([0.0, 0.0, 0.3]), np.array([0.6, 0.0, -0.2]), np.array([1.2, 0.1, 0.0])]
+    centres = [np.array([0.3, 0.05, 0.8]), np.array([0.9, 0.05, 0.7]), np.array([1.5, 0.1, 0.9])]
+    hinges = [PartMotion("R", d, q, phi, np.zeros(10), None, 0.3) for d, q in zip(dirs, points)]
+    seat = PartMotion("RT", z.copy(), np.zeros(3), phi, np.linspace(0, 0.1, 10), None, 0.3)
+    parts = hinges + [seat, _slide(z)]
+    out, info = share_hinge_directions(parts, [100.0, 200.0, 100.0, 500.0, 500.0], centres + [np.zeros(3)] * 2,
+                                       ParallelConfig())
+    assert info["groups"] == [[1, 2, 3]]
+    expect = sum(w * d * np.sign(d @ z) for w, d in zip([1.0, 2.0, 1.0], dirs))
+    for a, b, c in zip(hinges, out[:3], centres):
+        assert axis_angle_deg(b.direction, expect) < 1e-6 and a.direction @ b.direction > 0
+        pivot = a.point + ((c - a.point) @ a.direction) * a.direction  # nearest c on the old line
+        off = (pivot - b.point) - ((pivot - b.point) @ b.direction) * b.direction
+        assert np.linalg.norm(off) < 1e-9  # ... lies on the new one
+        np.testing.assert_array_equal(a.phi, b.phi)
+    assert out[3] is seat and out[4] is parts[4]
+    same, info = share_hinge_directions(parts, [1.0] * 5, centres + [np.zeros(3)] * 2, ParallelConfig(hinges=False))
+    assert info["groups"] == [] and all(a is b for a, b in zip(parts, same))
+    # hinge_start: weights from the frame-0 labels, pivots from the tracks' frame-0 medians
+    lab0 = np.zeros((4, 8), int)
+    lab0[:, :2], lab0[:, 2:6], lab0[:, 6:] = 1, 2, 3  # 8 / 16 / 8 pixels: the 1 : 2 : 1 weights above
+    tracks = {k: {"X0": np.stack([c + 0.01, c - 0.01, c])} for k, c in enumerate(centres, start=1)}
+    init = InitResult(list(hinges), [lab0], {}, tracks, {"depth_spread": 0.02})  # monocular-like
+    start, info = hinge_start(init, ParallelConfig())
+    assert info["groups"] == [[1, 2, 3]] and init.parts == hinges
+    sensor = InitResult(list(hinges), [lab0], {}, tracks, {"depth_spread": 0.005})
+    assert hinge_start(sensor, ParallelConfig())[0] is sensor
+    for a, b in zip(out[:3], start.parts):
+        assert axis_angle_deg(a.direction, b.direction) < 1e-9 and np.allclose(a.point, b.point, atol=1e-12)

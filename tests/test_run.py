@@ -178,9 +178,9 @@ def test_run_on_a_static_video_stops_with_one_line_and_no_done(synth_capture, tm
     assert not (out / "DONE").exists() and not (out / "analysis").exists() and not (out / "asset").exists()
 
 
-def test_run_passes_no_parallel_slides_to_analyze(monkeypatch, tmp_path):
-    """`run --no-parallel-slides` reaches the analyze stage's command line, which parses it;
-    without it the flag is absent."""
+def test_run_passes_no_parallel_slides_and_hinges_to_analyze(monkeypatch, tmp_path):
+    """`run --no-parallel-slides --no-parallel-hinges` reach the analyze stage's command line,
+    which parses them; without them the flags are absent."""
     import video2sim.run as run_mod
     from video2sim.cli import build_parser
 
@@ -191,10 +191,12 @@ def test_run_passes_no_parallel_slides_to_analyze(monkeypatch, tmp_path):
         raise SystemExit(0)
 
     monkeypatch.setattr(run_mod, "run_pipeline", record)
-    for extra in ([], ["--no-parallel-slides"]):
+    for extra in ([], ["--no-parallel-slides", "--no-parallel-hinges"]):
         with pytest.raises(SystemExit):
             main(["run", str(tmp_path), "--out", str(tmp_path / "o"), *extra])
     plain, off = (o.analyze_argv(Path("cap"), Path("out")) for o in seen)
-    assert "--no-parallel-slides" not in plain and "--no-parallel-slides" in off
-    assert build_parser().parse_args(off).no_parallel_slides is True
-    assert build_parser().parse_args(plain).no_parallel_slides is False
+    for flag in ("--no-parallel-slides", "--no-parallel-hinges"):
+        assert flag not in plain and flag in off
+    on, no = build_parser().parse_args(plain), build_parser().parse_args(off)
+    assert (on.no_parallel_slides, on.no_parallel_hinges, no.no_parallel_slides, no.no_parallel_hinges) == (
+        False, False, True, True)

@@ -67,6 +67,7 @@ class RunOptions:
     flow_model: str | None = None
     estimate_poses: bool = False  # analyze --estimate-poses
     parallel_slides: bool = True  # False: analyze --no-parallel-slides
+    parallel_hinges: bool = True  # False: analyze --no-parallel-hinges
     formats: str = "urdf,mjcf,usd,sdf"
     collision: str = "coacd"
     iou_min: float | None = None
@@ -87,6 +88,8 @@ class RunOptions:
             argv.append("--estimate-poses")
         if not self.parallel_slides:
             argv.append("--no-parallel-slides")
+        if not self.parallel_hinges:
+            argv.append("--no-parallel-hinges")
         if not self.progress:
             argv.append("--quiet")
         return argv
@@ -188,7 +191,8 @@ def run_pipeline(input_path: str | Path, out: str | Path, opts: RunOptions | Non
                             opts.init_only, opts.preset,
                             opts.device, opts.iterations, opts.flow_model,
                             *(("estimate_poses",) if opts.estimate_poses else ()),
-                            *(() if opts.parallel_slides else ("no_parallel_slides",)))
+                            *(() if opts.parallel_slides else ("no_parallel_slides",)),
+                            *(() if opts.parallel_hinges else ("no_parallel_hinges",)))
     keys["export"] = _hash("export", keys["analyze"], opts.formats, opts.collision)
     keys["check"] = _hash("check", keys["export"], opts.iou_min)
     from video2sim.report import REPORT_VERSION

@@ -26,6 +26,9 @@ def register(sub) -> None:
     p.add_argument("--no-parallel-slides", action="store_true",
                    help="keep each slide's own direction (by default slides that agree within 5 deg share their "
                         "mean direction: video2sim/parallel.py)")
+    p.add_argument("--no-parallel-hinges", action="store_true",
+                   help="start each hinge from its own direction (by default hinges that agree within 5 deg start "
+                        "the optimisation from their mean direction: video2sim/parallel.py)")
     p.add_argument("--flow-model", help="optional RAFT-style ONNX flow model (default: OpenCV DIS)")
     p.add_argument("--estimate-poses", action="store_true",
                    help="estimate the camera poses (RGB-D ICP, moving parts masked out after segmentation) instead "
@@ -71,8 +74,8 @@ def run(args) -> int:
     t0 = time.perf_counter()
     cap = _open_input(args)
     init_cfg = InitConfig(flow_model=args.flow_model, estimate_poses=args.estimate_poses)
-    if args.no_parallel_slides:
-        init_cfg = replace(init_cfg, parallel=replace(init_cfg.parallel, enabled=False))
+    init_cfg = replace(init_cfg, parallel=replace(init_cfg.parallel, enabled=not args.no_parallel_slides,
+                                                   hinges=not args.no_parallel_hinges))
     if args.init_only:
         res = analyze_init_only(cap, init_cfg, progress=not args.quiet)
         write_analysis(res, Path(args.out), {"wall_s": time.perf_counter() - t0}, capture=cap.root)

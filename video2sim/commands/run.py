@@ -25,6 +25,8 @@ def register(sub) -> None:
                    help="analyze --estimate-poses: estimate the camera poses instead of using the capture's")
     p.add_argument("--no-parallel-slides", action="store_true",
                    help="keep each slide's own direction (analyze --no-parallel-slides)")
+    p.add_argument("--no-parallel-hinges", action="store_true",
+                   help="start each hinge from its own direction (analyze --no-parallel-hinges)")
     p.add_argument("--formats", default="urdf,mjcf,usd,sdf", help="asset formats to write")
     p.add_argument("--collision", default="coacd", choices=("coacd", "vhacd", "hull"),
                    help="convex decomposition of the collision meshes (hull is fastest)")
@@ -42,7 +44,8 @@ def run(args) -> int:
     inputs = input_options(args)
     opts = RunOptions(init_only=args.init_only, preset=args.preset, device=args.device, iterations=args.iterations,
                       flow_model=args.flow_model, estimate_poses=args.estimate_poses,
-                      parallel_slides=not args.no_parallel_slides, formats=args.formats,
+                      parallel_slides=not args.no_parallel_slides, parallel_hinges=not args.no_parallel_hinges,
+                      formats=args.formats,
                       collision=args.collision,
                       iou_min=args.iou_min, input_options=inputs, progress=not args.quiet)
     res = run_pipeline(args.input, args.out, opts, force=args.force)

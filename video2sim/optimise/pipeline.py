@@ -41,6 +41,24 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     return res
 
 
+def hinge_start(init_res, cfg) -> tuple:
+    """The optimisation's start: under monocular-like depth (the init's depth_spread >=
+    cfg.hinges_min_spread), the InitResult with its parallel hinges given their shared
+    direction (parallel.share_hinge_directions; weights: frame-0 label pixels, pivots: the
+    median of each part's frame-0 track points). Returns (that InitResult, info); the init
+    block of analysis.json keeps the initialisation's own axes."""
+    from video2sim.parallel import share_hinge_directions
+
+    spread = (init_res.preprocess or {}).get("depth_spread")
+    if spread is None or spread < cfg.hinges_min_spread:
+        return init_res, {"groups": [], "turn_deg": {}, "skipped": "depth agrees with itself across views"}
+    n = len(init_res.parts)
+    weights = [float((init_res.labels[0] == k).sum()) for k in range(1, n + 1)]
+    centres = [np.nanmedian(init_res.tracks[k]["X0"], axis=0) for k in range(1, n + 1)]
+    parts, info = share_hinge_directions(init_res.parts, weights, centres, cfg)
+    return (replace(init_res, parts=parts) if info["groups"] else init_res), info
+
+
 def share_slides(res: OptimResult, cfg) -> None:
     """Parallel slides of the optimised result share one direction (video2sim/parallel.py; in
     place, res.stats["parallel_slides"]); the motions the Gaussians were trained under stay in
@@ -205,7 +223,9 @@ def analyze_full(capture: Path, out: Path, preset_name: str = "fast", progress: 
         raise UserError("no moving part found: open the part further, or check depth and poses")
     cap = as_analysed(cap, init_res)
     cfg = for_depth(cfg, (init_res.preprocess or {}).get("depth_spread"))  # monocular-like depth: OptimConfig
-    res = run_optimise(cap, init_res, cfg, progress)
+    start, hinges = hinge_start(init_res, init_cfg.parallel)
+    res = run_optimise(cap, start, cfg, progress)
+    res.stats["parallel_hinges"] = hinges
     share_slides(res, init_cfg.parallel)
     write_full(out, init_res, res, cfg, preset_name, {"total_s": time.perf_counter() - t0}, capture)
     return init_res, res

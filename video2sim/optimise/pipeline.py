@@ -54,7 +54,11 @@ def hinge_start(init_res, cfg) -> tuple:
         return init_res, {"groups": [], "turn_deg": {}, "skipped": "depth agrees with itself across views"}
     n = len(init_res.parts)
     weights = [float((init_res.labels[0] == k).sum()) for k in range(1, n + 1)]
-    centres = [np.nanmedian(init_res.tracks[k]["X0"], axis=0) for k in range(1, n + 1)]
+    centres = []
+    for k, pm in enumerate(init_res.parts, start=1):  # a part without a finite track point pivots about its axis point
+        X0 = np.asarray(init_res.tracks.get(k, {}).get("X0", np.empty((0, 3))), np.float64).reshape(-1, 3)
+        X0 = X0[np.isfinite(X0).all(1)]
+        centres.append(np.median(X0, axis=0) if len(X0) else np.asarray(pm.point, np.float64))
     parts, info = share_hinge_directions(init_res.parts, weights, centres, cfg)
     return (replace(init_res, parts=parts) if info["groups"] else init_res), info
 

@@ -234,11 +234,16 @@ def analyze_init_only(cap: Capture, cfg: InitConfig, progress: bool = True) -> I
     return res
 
 
+def label_pixels(labels0: np.ndarray, n: int) -> list[float]:
+    """Each part's frame-0 label pixels (labels0 [H, W], part k = label k, k = 1..n): the weight of
+    its direction where parallel parts share one (parallel.py)."""
+    return [float((labels0 == k).sum()) for k in range(1, n + 1)]
+
+
 def share_parallel_slides(parts: list, labels0: np.ndarray, cfg: ParallelConfig) -> tuple[list, dict]:
     """parallel.share_slide_directions with each part's frame-0 label pixels (labels0 [H, W],
     part k = parts[k-1]) as its weight."""
-    weights = [float((labels0 == k).sum()) for k in range(1, len(parts) + 1)]
-    return share_slide_directions(parts, weights, cfg)
+    return share_slide_directions(parts, label_pixels(labels0, len(parts)), cfg)
 
 
 def write_analysis(res: InitResult, out: Path, extra_timing: dict | None = None, capture: Path | None = None) -> None:

@@ -47,19 +47,19 @@ def hinge_start(init_res, cfg) -> tuple:
     direction (parallel.share_hinge_directions; weights: frame-0 label pixels, pivots: the
     median of each part's frame-0 track points). Returns (that InitResult, info); the init
     block of analysis.json keeps the initialisation's own axes."""
+    from video2sim.analyze import label_pixels
     from video2sim.parallel import share_hinge_directions
 
     spread = (init_res.preprocess or {}).get("depth_spread")
     if spread is None or spread < cfg.hinges_min_spread:
         return init_res, {"groups": [], "turn_deg": {}, "skipped": "depth agrees with itself across views"}
-    n = len(init_res.parts)
-    weights = [float((init_res.labels[0] == k).sum()) for k in range(1, n + 1)]
     centres = []
     for k, pm in enumerate(init_res.parts, start=1):  # a part without a finite track point pivots about its axis point
         X0 = np.asarray(init_res.tracks.get(k, {}).get("X0", np.empty((0, 3))), np.float64).reshape(-1, 3)
         X0 = X0[np.isfinite(X0).all(1)]
         centres.append(np.median(X0, axis=0) if len(X0) else np.asarray(pm.point, np.float64))
-    parts, info = share_hinge_directions(init_res.parts, weights, centres, cfg)
+    parts, info = share_hinge_directions(init_res.parts, label_pixels(init_res.labels[0], len(init_res.parts)),
+                                         centres, cfg)
     return (replace(init_res, parts=parts) if info["groups"] else init_res), info
 
 

@@ -13,10 +13,14 @@
 - A ``position`` actuator for every independent DOF (mimic joints are driven through
   their equality), ``ctrlrange`` = the joint range, gains from the DOF's effective
   inertia (natural frequency ``actuator_hz``, damping ratio ``damping_ratio``).
-- Pairs of bodies whose collision geoms touch anywhere along the observed motion are
-  excluded from contact (the observed object moved freely, so such contacts are
-  reconstruction artefacts: a drawer inside its cabinet's hulls), found by compiling the
-  model once in MuJoCo.
+- Pairs of bodies whose collision geoms touch anywhere along the observed motion, or while
+  one joint alone moves over its range from the rest pose, are excluded from contact (the
+  observed object moved freely, so such contacts are reconstruction artefacts: a drawer
+  inside its cabinet's hulls, neighbouring drawers whose hulls fused from monocular depth
+  overlap), found by compiling the model once in MuJoCo. The single-joint sweeps are the
+  motions a user (and the sim check) drives first, and a real object's parts each open from
+  the closed state; the video may have shown a part moving only while others were open
+  (drawer_mono_s1: the sixth drawer, driven alone, pushed two closed ones 37 % of their range).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ class MjcfConfig:
     gravcomp: bool = False  # compensate gravity on moving bodies
     exclude_observed_contacts: bool = True
     contact_sweep_frames: int = 24  # frames of the observed motion sampled for the exclusion
+    contact_sweep_joint_steps: int = 12  # values of each joint alone (others at rest) sampled too; 0: off
 
 
 def _build(model: ArticulatedModel, meshes: MeshFiles, cfg: MjcfConfig, excludes: list[tuple[str, str]]):
@@ -124,7 +129,8 @@ def _build(model: ArticulatedModel, meshes: MeshFiles, cfg: MjcfConfig, excludes
 
 
 def _observed_contacts(path: Path, model: ArticulatedModel, cfg: MjcfConfig) -> list[tuple[str, str]]:
-    """Body pairs in contact at any sampled configuration of the observed motion."""
+    """Body pairs in contact at any sampled configuration of the observed motion, or of each
+    actuated joint alone over its range with the others at rest (the frame-0 values)."""
     import mujoco
 
     m = mujoco.MjModel.from_xml_path(str(path))
@@ -135,6 +141,10 @@ def _observed_contacts(path: Path, model: ArticulatedModel, cfg: MjcfConfig) -> 
         configs += [model.frame_config(t) for t in np.unique(np.linspace(0, n - 1, cfg.contact_sweep_frames).astype(int))]
     else:
         configs += [{j.name: j.lower for j in model.actuated_joints}, {j.name: j.upper for j in model.actuated_joints}]
+    rest = {j.name: float(j.values[0]) for j in model.actuated_joints if j.values is not None}  # mimics follow
+    if cfg.contact_sweep_joint_steps:
+        configs += [{**rest, j.name: float(v)} for j in model.actuated_joints
+                    for v in np.linspace(j.lower, j.upper, cfg.contact_sweep_joint_steps)]
     pairs = set()
     for q in configs:
         qq = model.full_config(q)

@@ -341,3 +341,61 @@ def test_export_all_layout(asset):
             back = trimesh.load(out / "meshes" / "collision" / f"{lk.name}_{i}.stl", force="mesh")
             assert back.is_convex
             assert back.volume == pytest.approx(piece.volume, rel=1e-5)
+
+
+def two_drawer_model() -> ArticulatedModel:
+    """Two drawers sliding along -y: the upper one's hull (a reconstruction error) reaches 1 cm
+    down over the lower one's and starts 1 cm in front of it. In the video the upper one opens
+    first and the lower one opens while it is out, so they never touch in the observed motion;
+    the lower one opened alone runs into the closed upper one."""
+    s = np.linspace(0, 1, N)
+    parts = [PartMotion(1, "lower", "T", np.array([0, -1.0, 0]), None, np.zeros(N), 0.3 * np.clip(2 * s - 1, 0, 1)),
+             PartMotion(2, "upper", "T", np.array([0, -1.0, 0]), None, np.zeros(N), 0.3 * np.clip(2 * s, 0, 1))]
+    meshes = {0: _box([0.6, 0.6, 0.05], [0, 0, -0.03]),
+              1: _box([0.4, 0.4, 0.14], [0, 0, 0.08]),  # y -0.2..0.2, z 0.01..0.15
+              2: _box([0.4, 0.24, 0.16], [0, -0.33, 0.22])}  # y -0.45..-0.21, z 0.14..0.30
+    return build_model("chest", parts, meshes, CollisionConfig(method="hull"))
+
+
+def _excluded(xml_path) -> set:
+    """The MJCF's <contact><exclude> body pairs, sorted names."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_path(str(xml_path))
+    return {tuple(sorted((m.body(int(sig) >> 16).name, m.body(int(sig) & 0xFFFF).name))) for sig in m.exclude_signature}
+
+
+def _drive_alone(xml_path, joint: str, seconds: float = 2.0) -> float:
+    """Joint ``joint`` driven by its servo to its upper limit, gravity off, the others
+    commanded to rest -> the fraction of its range it falls short by."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_path(str(xml_path))
+    m.opt.gravity[:] = 0
+    d = mujoco.MjData(m)
+    j = m.joint(joint)
+    hi = m.jnt_range[j.id, 1]
+    d.ctrl[:] = 0.0
+    d.ctrl[m.actuator(f"{joint}_servo").id] = hi
+    for _ in range(int(round(seconds / m.opt.timestep))):
+        mujoco.mj_step(m, d)
+    return abs(hi - d.qpos[m.jnt_qposadr[j.id]]) / (m.jnt_range[j.id, 1] - m.jnt_range[j.id, 0])
+
+
+def test_mjcf_excludes_contacts_of_each_joint_alone(tmp_path):
+    """Links whose hulls touch while one joint alone moves over its range from rest are
+    excluded from contact, not only those touching in the observed motion: the lower drawer,
+    driven alone to its upper limit, gets there within 5 % of its range (without the
+    single-joint sweep it runs into the closed upper drawer, > 20 % short), and links
+    that never touch (base / upper drawer) stay in contact."""
+    from exporters import mjcf
+
+    model = two_drawer_model()
+    path = mjcf.export(model, tmp_path / "with")
+    pairs = _excluded(path)
+    assert ("lower", "upper") in pairs
+    assert ("base", "upper") not in pairs
+    assert _drive_alone(path, "lower_slide") < 0.05
+    old = mjcf.export(model, tmp_path / "without", cfg=mjcf.MjcfConfig(contact_sweep_joint_steps=0))
+    assert ("lower", "upper") not in _excluded(old)
+    assert _drive_alone(old, "lower_slide") > 0.2  # measured 0.33: it pushes the servo-held upper drawer

@@ -27,6 +27,7 @@ from video2sim.initialise import (
 from video2sim.screw import apply
 from video2sim.segment import (
     SegConfig,
+    frame0_support,
     frame_labels,
     grow_labels,
     label_frames,
@@ -112,18 +113,19 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     # every frame's depth from the labelled surface, then every frame
     textures = [texture_image(im) for im in images]
     found, labs = prune_parts(found, depths, cap.K, c2w, cfg.seg, textures)
+    n_found = len(found)
     motions = [refit_dense(f.motion, *mask_points(clouds[f.ref], c2w[f.ref], labs[f.ref] == k), f.ref, clouds, cap.K, c2w)
                for k, f in enumerate(found, start=1)]
     Ms = [pm.transforms() for pm in motions]
 
-    def label_all(Ms):  # frame 0 near the parts' tracks, grown, then every frame
+    def label_all(found, Ms):  # frame 0 near the parts' tracks, grown, then every frame
         X0s = [f.X0 for f in found]
         lab0 = frame_labels(0, X0s, Ms, depths, cap.K, c2w, cfg.seg, textures)
         lab0 = grow_labels(lab0, X0s, Ms, depths, cap.K, c2w, cfg.seg, textures)
         return label_frames(lab0, X0s, Ms, depths, cap.K, c2w, cfg.seg, lambda it: _progress(it, "segmentation", progress),
                             images)
 
-    labels = label_all(Ms)
+    labels = label_all(found, Ms)
     hinge_info = {}
     if cfg.hinges.enabled:  # a door whose tracks slid: its label's edges as hinges (hinges.py)
         motions, hinge_info = check_hinges(motions, labels, clouds, cap.K, c2w, cfg.hinges, cfg.axis.phi_min,
@@ -133,7 +135,9 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
             for k, f in enumerate(found):  # a reversed-pass part's points were carried to frame 0 by the old motion
                 if hinge_info.get(str(k + 1), {}).get("replaced") and f.ref != 0:
                     found[k] = replace(f, motion=motions[k], X0=apply(np.linalg.inv(Ms[k][f.ref]), f.Xt[:, f.ref]))
-            labels = label_all(Ms)
+            labels = label_all(found, Ms)
+    found, motions, labels, kept = _drop_unsupported(found, motions, labels, depths, cap.K, c2w, cfg.seg, label_all)
+    hinge_info = {str(new): hinge_info[str(old)] for new, old in enumerate(kept, start=1) if str(old) in hinge_info}
     # after the labels: they test each frame's depth, and the slides fitted to the pixels no longer agree with
     # monocular depth there (drawer_mono_s1 with the labels from them: 2 of 5 drawers lost, IoU 0.87 -> 0.29)
     slides, spread = _fit_slides(found, motions, depths, cap.K, c2w, cfg.slide)
@@ -141,8 +145,31 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
               "total_s": t_seg - t0}
-    pre = {"depth_alignment": align, "depth_spread": spread, "slide_fit": slides, "edge_hinges": hinge_info}
+    pre = {"depth_alignment": align, "depth_spread": spread, "slide_fit": slides, "edge_hinges": hinge_info,
+           "frame0_support_dropped": n_found - len(kept)}
     return InitResult(motions, labels, timing, track_out, pre, np.asarray(c2w))
+
+
+def _drop_unsupported(found: list, motions: list, labels: list, depths, K, c2w, cfg: SegConfig, label_all):
+    """Drop, one at a time (the least supported first, then every frame labelled again), the parts
+    whose final frame-0 label is not where their motion carries their tracks
+    (segment.frame0_support < cfg.min_frame0_support): a part of the reversed video whose motion
+    joins its tracks to some other surface (fridge_mono_s1: a T "part" labelled on the carcass
+    side, whose 131 tracks, carried back, all lie on frame 0's surface and none within 5 cm of
+    its label). Returns (found, motions, labels, the kept parts' 1-based ids in the input)."""
+    from video2sim.geometry import backproject
+
+    P0 = backproject(depths[0], K, c2w[0])  # [H, W, 3]
+    kept = list(range(1, len(found) + 1))
+    while found:
+        at0 = [frame0_support(f.X0, P0[(labels[0] == k) & (depths[0] > 0)], depths[0], K, c2w[0], cfg)
+               for k, f in enumerate(found, start=1)]
+        worst = int(np.argmin(at0))
+        if at0[worst] >= cfg.min_frame0_support:
+            break
+        found, motions, kept = (x[:worst] + x[worst + 1:] for x in (found, motions, kept))
+        labels = label_all(found, [pm.transforms() for pm in motions]) if found else [np.zeros_like(lab) for lab in labels]
+    return found, motions, labels, kept
 
 
 def _fit_slides(found, motions: list, depths, K, c2w, cfg: SlideFitConfig) -> tuple[dict, float]:

@@ -63,6 +63,12 @@ class SegConfig:
     grow_rounds: int = 2  # frame-0 labels re-tested in a region grown from themselves (grow_labels)
     min_part_pixels: int = 40  # at frame 0, full resolution
     min_track_support: float = 0.3  # fraction of a group's own tracks its frame-0 label must keep
+    min_frame0_support: float = 0.5  # share of a part's tracks, carried to frame 0 by its motion and lying on frame
+    # 0's observed surface, that must lie within frame0_support_radius of its final frame-0 label
+    # (frame0_support, analyze: a part found in the reversed video whose frame-0 label is not where its motion
+    # puts its tracks). Inits of 9 bench scenes: true parts 0.92-1.00; the false parts the optimiser kept 0.00
+    # (fridge_mono_s1's side panel, 131 tracks) and 0.05 (door_mono_s1)
+    frame0_support_radius: float = 0.05  # m
     texture_tol: float = 12.0  # grey levels: texture difference at which a depth agreement counts (1 + e^-1) / 2
     snap_edges: bool = True  # label borders re-cut along the image's edges at the end (boundaries.py)
 
@@ -569,6 +575,33 @@ def grow_labels(lab0: np.ndarray, X0s: list, motions: list, depths, K, c2w, cfg:
             break
         lab0 = out
     return lab0
+
+
+def frame0_support(X0: np.ndarray, labelled: np.ndarray, depth0: np.ndarray, K: np.ndarray, c2w0: np.ndarray,
+                   cfg: SegConfig) -> float:
+    """Share of a part's tracks carried to frame 0 by its motion (X0 [G, 3], NaN allowed) that
+    lie within cfg.frame0_support_radius of its frame-0 labelled points (labelled [P, 3]), among
+    the tracks that lie on frame 0's observed surface (frame-0 depth [H, W], within the depth
+    tolerance; intrinsics K, camera-to-world c2w0 [4, 4]). Tracks hidden behind that surface (a
+    drawer's inside) or before it (a lid edge-on at frame 0, whose pixels show what lies
+    behind it or no depth) say nothing; with fewer than cfg.min_group_tracks on the surface,
+    1.0 (no verdict)."""
+    from scipy.spatial import cKDTree
+
+    from video2sim.geometry import project
+
+    X0 = X0[np.isfinite(X0).all(1)]
+    if len(X0) < cfg.min_group_tracks:
+        return 1.0
+    uv, z = project(X0, K, c2w0)
+    d = _sample_depth(depth0, uv)
+    seen = np.isfinite(d) & (z > 0) & (np.abs(d - z) < cfg.depth_abs + cfg.depth_rel * z)  # on the surface
+    if seen.sum() < cfg.min_group_tracks:
+        return 1.0
+    if len(labelled) == 0:
+        return 0.0
+    dist, _ = cKDTree(labelled).query(X0[seen], distance_upper_bound=cfg.frame0_support_radius)
+    return float(np.mean(dist < cfg.frame0_support_radius))
 
 
 def prune_parts(found: list, depths, K, c2w, cfg: SegConfig, textures=None) -> tuple[list, dict]:

@@ -45,18 +45,23 @@ def test_frame0_support_counts_tracks_on_the_label(where, scale, expected):
     rng = np.random.default_rng(0)
     X0 = _points(LEFT if where == "left" else RIGHT, 60, rng, scale)
     X0[:5] = np.nan  # untracked ones are ignored
-    assert frame0_support(X0, P0[LEFT], DEPTH, K, C2W, SegConfig()) == pytest.approx(expected, abs=1e-9)
+    assert frame0_support(X0, LEFT, DEPTH, K, C2W, SegConfig()) == pytest.approx(expected, abs=1e-9)
 
 
 def test_frame0_support_mixed_and_too_few():
-    """Half on the label, half elsewhere: 0.5 (+- 1e-9); fewer tracks on the surface than
-    min_group_tracks: 1.0 (no verdict); no label at all: 0."""
+    """Half on the label, half elsewhere: 0.5 (+- 1e-9). No verdict (1.0): fewer tracks on the
+    surface than min_group_tracks; under a quarter of them on it (20 of 100 elsewhere, 80
+    before the wall: 0.0 with the share rule off); a label without depth. No label at all: 0."""
     rng = np.random.default_rng(1)
     cfg = SegConfig()
     X0 = np.concatenate([_points(LEFT, 30, rng), _points(RIGHT, 30, rng)])
-    assert frame0_support(X0, P0[LEFT], DEPTH, K, C2W, cfg) == pytest.approx(0.5, abs=1e-9)
-    assert frame0_support(X0[: cfg.min_group_tracks - 1], P0[RIGHT], DEPTH, K, C2W, cfg) == 1.0
-    assert frame0_support(X0, np.zeros((0, 3)), DEPTH, K, C2W, cfg) == 0.0
+    assert frame0_support(X0, LEFT, DEPTH, K, C2W, cfg) == pytest.approx(0.5, abs=1e-9)
+    assert frame0_support(X0[: cfg.min_group_tracks - 1], RIGHT, DEPTH, K, C2W, cfg) == 1.0
+    few_on = np.concatenate([_points(RIGHT, 20, rng), _points(RIGHT, 80, rng, 0.75)])
+    assert frame0_support(few_on, LEFT, DEPTH, K, C2W, cfg) == 1.0
+    assert frame0_support(few_on, LEFT, DEPTH, K, C2W, SegConfig(frame0_min_on_share=0.0)) == 0.0
+    assert frame0_support(X0, LEFT, np.where(LEFT, 0.0, DEPTH), K, C2W, cfg) == 1.0  # label pixels without depth
+    assert frame0_support(X0, np.zeros_like(LEFT), DEPTH, K, C2W, cfg) == 0.0  # no label at all
 
 
 @dataclass

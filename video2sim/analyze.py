@@ -157,13 +157,9 @@ def _drop_unsupported(found: list, motions: list, labels: list, depths, K, c2w, 
     joins its tracks to some other surface (fridge_mono_s1: a T "part" labelled on the carcass
     side, whose 131 tracks, carried back, all lie on frame 0's surface and none within 5 cm of
     its label). Returns (found, motions, labels, the kept parts' 1-based ids in the input)."""
-    from video2sim.geometry import backproject
-
-    P0 = backproject(depths[0], K, c2w[0])  # [H, W, 3]
     kept = list(range(1, len(found) + 1))
     while found:
-        at0 = [frame0_support(f.X0, P0[(labels[0] == k) & (depths[0] > 0)], depths[0], K, c2w[0], cfg)
-               for k, f in enumerate(found, start=1)]
+        at0 = [frame0_support(f.X0, labels[0] == k, depths[0], K, c2w[0], cfg) for k, f in enumerate(found, start=1)]
         worst = int(np.argmin(at0))
         if at0[worst] >= cfg.min_frame0_support:
             break

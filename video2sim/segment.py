@@ -69,6 +69,8 @@ class SegConfig:
     # puts its tracks). Inits of 9 bench scenes: true parts 0.92-1.00; the false parts the optimiser kept 0.00
     # (fridge_mono_s1's side panel, 131 tracks) and 0.05 (door_mono_s1)
     frame0_support_radius: float = 0.05  # m
+    frame0_min_on_share: float = 0.25  # ... judged only where this share of its tracks lies on frame 0's surface
+    # (fridge_mono_s1's and door_mono_s1's false parts: all of them)
     texture_tol: float = 12.0  # grey levels: texture difference at which a depth agreement counts (1 + e^-1) / 2
     snap_edges: bool = True  # label borders re-cut along the image's edges at the end (boundaries.py)
 
@@ -577,30 +579,36 @@ def grow_labels(lab0: np.ndarray, X0s: list, motions: list, depths, K, c2w, cfg:
     return lab0
 
 
-def frame0_support(X0: np.ndarray, labelled: np.ndarray, depth0: np.ndarray, K: np.ndarray, c2w0: np.ndarray,
+def frame0_support(X0: np.ndarray, label: np.ndarray, depth0: np.ndarray, K: np.ndarray, c2w0: np.ndarray,
                    cfg: SegConfig) -> float:
     """Share of a part's tracks carried to frame 0 by its motion (X0 [G, 3], NaN allowed) that
-    lie within cfg.frame0_support_radius of its frame-0 labelled points (labelled [P, 3]), among
-    the tracks that lie on frame 0's observed surface (frame-0 depth [H, W], within the depth
-    tolerance; intrinsics K, camera-to-world c2w0 [4, 4]). Tracks hidden behind that surface (a
-    drawer's inside) or before it (a lid edge-on at frame 0, whose pixels show what lies
-    behind it or no depth) say nothing; with fewer than cfg.min_group_tracks on the surface,
-    1.0 (no verdict)."""
+    lie within cfg.frame0_support_radius of its frame-0 label (label [H, W] bool; its pixels'
+    points from frame 0's depth [H, W], intrinsics K, camera-to-world c2w0 [4, 4]), among the
+    tracks that lie on frame 0's observed surface (within the depth tolerance). Tracks hidden
+    behind that surface (a drawer's inside) or before it (a lid edge-on at frame 0, whose
+    pixels show what lies behind it or have no depth) say nothing. No verdict (1.0) where
+    fewer than cfg.min_group_tracks, or under cfg.frame0_min_on_share of the tracks, lie on the
+    surface, or where the label's pixels have no depth (laptop_sensor_s0's lid, edge-on at
+    frame 0: 21 of its 535 tracks on the surface, no sensor depth on its 632 label pixels);
+    0.0 where the part has no frame-0 label at all."""
     from scipy.spatial import cKDTree
 
-    from video2sim.geometry import project
+    from video2sim.geometry import backproject, project
 
     X0 = X0[np.isfinite(X0).all(1)]
     if len(X0) < cfg.min_group_tracks:
         return 1.0
     uv, z = project(X0, K, c2w0)
     d = _sample_depth(depth0, uv)
-    seen = np.isfinite(d) & (z > 0) & (np.abs(d - z) < cfg.depth_abs + cfg.depth_rel * z)  # on the surface
-    if seen.sum() < cfg.min_group_tracks:
+    on = np.isfinite(d) & (z > 0) & (np.abs(d - z) < cfg.depth_abs + cfg.depth_rel * z)  # on the surface
+    if on.sum() < max(cfg.min_group_tracks, cfg.frame0_min_on_share * len(X0)):
         return 1.0
-    if len(labelled) == 0:
+    if not label.any():
         return 0.0
-    dist, _ = cKDTree(labelled).query(X0[seen], distance_upper_bound=cfg.frame0_support_radius)
+    pts = backproject(depth0, K, c2w0)[label & (depth0 > 0)]  # [P, 3]
+    if len(pts) == 0:
+        return 1.0
+    dist, _ = cKDTree(pts).query(X0[on], distance_upper_bound=cfg.frame0_support_radius)
     return float(np.mean(dist < cfg.frame0_support_radius))
 
 

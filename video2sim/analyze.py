@@ -113,7 +113,6 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     # every frame's depth from the labelled surface, then every frame
     textures = [texture_image(im) for im in images]
     found, labs = prune_parts(found, depths, cap.K, c2w, cfg.seg, textures)
-    n_found = len(found)
     motions = [refit_dense(f.motion, *mask_points(clouds[f.ref], c2w[f.ref], labs[f.ref] == k), f.ref, clouds, cap.K, c2w)
                for k, f in enumerate(found, start=1)]
     Ms = [pm.transforms() for pm in motions]
@@ -136,6 +135,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
                 if hinge_info.get(str(k + 1), {}).get("replaced") and f.ref != 0:
                     found[k] = replace(f, motion=motions[k], X0=apply(np.linalg.inv(Ms[k][f.ref]), f.Xt[:, f.ref]))
             labels = label_all(found, Ms)
+    n_labelled = len(found)
     found, motions, labels, kept = _drop_unsupported(found, motions, labels, depths, cap.K, c2w, cfg.seg, label_all)
     hinge_info = {str(new): hinge_info[str(old)] for new, old in enumerate(kept, start=1) if str(old) in hinge_info}
     # after the labels: they test each frame's depth, and the slides fitted to the pixels no longer agree with
@@ -146,7 +146,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
               "total_s": t_seg - t0}
     pre = {"depth_alignment": align, "depth_spread": spread, "slide_fit": slides, "edge_hinges": hinge_info,
-           "frame0_support_dropped": n_found - len(kept)}
+           "frame0_support_dropped": n_labelled - len(kept)}
     return InitResult(motions, labels, timing, track_out, pre, np.asarray(c2w))
 
 

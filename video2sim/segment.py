@@ -600,7 +600,7 @@ def frame0_support(X0: np.ndarray, label: np.ndarray, depth0: np.ndarray, K: np.
         return 1.0
     uv, z = project(X0, K, c2w0)
     d = _sample_depth(depth0, uv)
-    on = np.isfinite(d) & (z > 0) & (np.abs(d - z) < cfg.depth_abs + cfg.depth_rel * z)  # on the surface
+    on = np.isfinite(d) & (z > 0) & (np.abs(d - z) < _thresh(z, cfg.depth_abs, cfg.depth_rel))  # on the surface
     if on.sum() < max(cfg.min_group_tracks, cfg.frame0_min_on_share * len(X0)):
         return 1.0
     if not label.any():

@@ -11,7 +11,13 @@ class ReplayConfig:
     iou_mean_min: float = 0.90  # per moving link, mean over the frames where it is visible
     iou_frame_min: float = 0.75  # per moving link, worst single frame (boundary-tolerant IoU) ...
     boundary_tol_px: int = 1  # ... disagreement within this many pixels of the other mask is excused
-    depth_median_max_m: float = 0.02  # median |render - capture| depth on the link's pixels
+    depth_median_max_m: float = 0.02  # median |render - capture| depth on the link's pixels ...
+    # ... or, where the capture's depth disagrees with itself across views by more (monocular depth), this many
+    # times that spread (video2sim.depth_align.depth_spread, relative) x the link's median capture depth: an asset
+    # cannot agree with one frame's depth better than the frames agree with each other. The bench's mono
+    # captures' spreads are 1.3-3.9 %; door_mono_s1's analysed asset, whose replay IoU passes (0.93), had median
+    # errors of 2.6 cm (base) and 4.0 cm (door) at spread 2.1 %; sensor spreads (0.4-0.9 %) keep the 2 cm bar
+    depth_spread_factor: float = 1.0
     min_pixels: int = 20  # frames where mask and render both have fewer pixels are skipped
     # a rendered link pixel is "occluded by something outside the asset" (room, furniture,
     # an unmeshed part of the base) where the capture saw a surface this much nearer

@@ -8,7 +8,9 @@ Per moving link (the link carrying part k's geometry) and frame:
   occluded by something outside the asset (room, furniture, unmeshed base) and left out of
   both; they are counted in ``occluded_fraction``. Frames where both the mask and the
   render have fewer than ``min_pixels`` are skipped (part out of view).
-- median |render - capture| depth on the pixels both call part k.
+- median |render - capture| depth on the pixels both call part k, against a bar of
+  ``depth_median_max_m`` or, for depth that disagrees with itself across views (monocular
+  depth), ``depth_spread_factor`` x that spread x the link's median capture depth.
 - for the worst-frame criterion, the IoU with a ``boundary_tol_px`` tolerance: pixels that
   only one side calls part k but that lie within that many pixels of the other side's mask
   count as neither agreement nor error. A door seen edge-on is a sliver a few pixels wide,
@@ -46,10 +48,13 @@ class LinkTrack:
     depth_med: list = field(default_factory=list)  # per frame, None where no pixels
     occluded: list = field(default_factory=list)  # per frame fraction of rendered pixels
     depth_diffs: list = field(default_factory=list)  # pooled |diff| samples (float32 arrays)
+    depth_seen: list = field(default_factory=list)  # the capture's depth at those samples (float32 arrays)
 
-    def summary(self) -> dict:
+    def summary(self, cfg: ReplayConfig, spread: float | None) -> dict:
+        """Per-link figures; ``spread``: the capture's depth_spread (None without depth)."""
         ious = [v for v in self.iou if v is not None]
         pooled = np.concatenate(self.depth_diffs) if self.depth_diffs else np.zeros(0)
+        seen = float(np.median(np.concatenate(self.depth_seen))) if self.depth_seen else None
         out = {"role": self.role, "part_id": self.part_id}
         if self.role == "part":
             tol = np.array([np.nan if v is None else v for v in self.iou_tol], float)
@@ -67,10 +72,29 @@ class LinkTrack:
             "depth_median_err_m": float(np.median(pooled)) if len(pooled) else None,
             "depth_p90_err_m": float(np.percentile(pooled, 90)) if len(pooled) else None,
             "depth_pixels": int(len(pooled)),
+            "depth_median_m": seen,
+            "depth_max_m": depth_bar(cfg, spread, seen),
             "depth_median_err_per_frame_m": [None if v is None else round(float(v), 5) for v in self.depth_med],
             "occluded_fraction_mean": float(np.mean(self.occluded)) if self.occluded else None,
         })
         return out
+
+
+def depth_bar(cfg: ReplayConfig, spread: float | None, depth_m: float | None) -> float:
+    """The largest median depth error a link may have: cfg.depth_median_max_m, or
+    cfg.depth_spread_factor x the capture's depth spread (relative) x the link's median
+    capture depth depth_m where that is larger."""
+    if spread is None or depth_m is None:
+        return cfg.depth_median_max_m
+    return max(cfg.depth_median_max_m, cfg.depth_spread_factor * spread * depth_m)
+
+
+def capture_depth_spread(cap) -> float:
+    """How much the capture's depth disagrees with itself across views (relative;
+    video2sim.depth_align.depth_spread through the capture's poses)."""
+    from video2sim.depth_align import depth_spread
+
+    return depth_spread([cap.depth(t) for t in range(cap.num_frames)], cap.K, cap.c2w_cv)
 
 
 def tolerant_iou(pred: np.ndarray, gt: np.ndarray, tol_px: int) -> float:
@@ -155,12 +179,14 @@ def replay(asset: AssetInfo, obs: Observations, cfg: ReplayConfig, want_video: b
                     diff = np.abs(depth_r[both] - depth_c[both]).astype(np.float32)
                     tk.depth_med.append(float(np.median(diff)))
                     tk.depth_diffs.append(diff)
+                    tk.depth_seen.append(depth_c[both].astype(np.float32))
                 else:
                     tk.depth_med.append(None)
             if want_video:
                 frames.append(compose_frame(cap.image(t), rgb, body, labels, tracks, body_of))
     finally:
         renderer.close()
+    spread = capture_depth_spread(cap) if has_depth else None
     return {
         "backend": renderer.backend,
         "gl_error": renderer.gl_error,
@@ -169,7 +195,8 @@ def replay(asset: AssetInfo, obs: Observations, cfg: ReplayConfig, want_video: b
         "joint_source": obs.source,
         "joint_parts": jparts,
         "has_depth": has_depth,
-        "links": {tk.name: tk.summary() for tk in tracks},
+        "depth_spread": spread,
+        "links": {tk.name: tk.summary(cfg, spread) for tk in tracks},
         "joint_values": joint_log,
         "timing": {"replay_s": time.perf_counter() - t0, "render_s": t_render},
         "_video_frames": frames,

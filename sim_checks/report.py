@@ -55,9 +55,11 @@ def replay_failures(rep: dict, cfg) -> list[str]:
             elif s["iou_min"] < cfg.iou_frame_min:
                 fails.append(f"link {name}: replay IoU {s['iou_min']:.3f} at frame {s['worst_frame']} "
                              f"< {cfg.iou_frame_min:.2f}")
-        e = s["depth_median_err_m"]
-        if e is not None and e > cfg.depth_median_max_m:
-            fails.append(f"link {name}: median depth error {100 * e:.1f} cm > {100 * cfg.depth_median_max_m:.1f} cm")
+        e, bar = s["depth_median_err_m"], s.get("depth_max_m", cfg.depth_median_max_m)
+        if e is not None and e > bar:
+            why = (f" ({cfg.depth_spread_factor:g} x the capture's depth spread {100 * rep['depth_spread']:.1f} % x its "
+                   f"median depth {s['depth_median_m']:.2f} m)" if bar > cfg.depth_median_max_m else "")
+            fails.append(f"link {name}: median depth error {100 * e:.1f} cm > {100 * bar:.1f} cm{why}")
     return fails
 
 

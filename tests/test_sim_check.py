@@ -119,6 +119,42 @@ def test_tilted_axis_fails_and_names_link(cabinet, tilted_asset):
     assert not any("drawer" in f for f in rep["failures"]), rep["failures"]
 
 
+def test_depth_bar_follows_the_captures_own_spread(cabinet, cabinet_asset, synth_capture, tmp_path):
+    """Monocular-like depth disagrees with itself across views by a few per cent and the true
+    asset cannot agree with it better: each link's depth bar is the larger of
+    depth_median_max_m and depth_spread x the link's median capture depth (both recorded in
+    sim_check.json). With the fixed bar at 5 mm the ground-truth cabinet fails on mono depth
+    (its median errors are ~1-1.6 cm) and passes with the spread's bar; a 10 deg tilted hinge
+    still fails there. Sensor depth (spread < 1 %) keeps the fixed 2 cm bar."""
+    from sim_checks.replay import capture_depth_spread
+    from video2sim.capture import load_transforms
+
+    mono = synth_capture("cabinet", depth="mono", **SMALL)
+    m = gt_mesh_model(mono)
+    asset = write_asset(m, tmp_path / "asset")
+    cfg = _cfg(run_physics=False, run_cross_sim=False)
+    cfg.replay.depth_median_max_m = 0.005
+    rep = run_check(asset, mono, cfg=cfg)
+    spread = rep["replay"]["depth_spread"]
+    assert spread == pytest.approx(capture_depth_spread(load_transforms(mono)), rel=1e-9)
+    assert spread > 0.01  # mono-like
+    links = rep["replay"]["links"]
+    for name, s in links.items():
+        assert s["depth_max_m"] == pytest.approx(max(0.005, spread * s["depth_median_m"]), rel=1e-9), name
+    assert min(s["depth_median_err_m"] for s in links.values()) > 0.005
+    assert rep["passed"], rep["failures"]
+    cfg.replay.depth_spread_factor = 0.0  # the fixed bar alone
+    rep0 = run_check(asset, mono, cfg=cfg)
+    assert len(rep0["failures"]) == len(links) and all("median depth error" in f for f in rep0["failures"])
+    cfg.replay.depth_spread_factor = 1.0
+    tilt_axis(m, "door_hinge", 10.0)
+    rep_t = run_check(write_asset(m, tmp_path / "tilted"), mono, cfg=cfg)
+    assert any(f.startswith("link door:") and "IoU" in f for f in rep_t["failures"]), rep_t["failures"]
+    sensor = run_check(cabinet_asset, cabinet, cfg=_cfg(run_physics=False, run_cross_sim=False))["replay"]
+    assert sensor["depth_spread"] < 0.01
+    assert all(s["depth_max_m"] == 0.02 for s in sensor["links"].values())
+
+
 def test_swapped_type_fails_and_names_link(cabinet, tmp_path):
     """Drawer slide exported as a hinge: the drawer does not follow the video; the
     failures name link drawer and not the door."""

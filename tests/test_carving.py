@@ -130,3 +130,31 @@ def test_silhouette_free_space_fills_out_a_small_parts_silhouettes(lever_views):
         iou[fs] = np.array([(a & v.mask).sum() / (a | v.mask).sum() for a, v in zip(r, lever_views)])
     assert iou[True].mean() >= 0.83 and iou[True].min() >= 0.75, (iou[True].round(3), iou[False].round(3))
     assert iou[True].mean() >= iou[False].mean() + 0.03 and iou[True].min() >= iou[False].min() + 0.15, iou
+
+
+def test_one_view_that_missed_the_link_does_not_carve_it(lever_views):
+    """A label map that missed the link in one frame but a pixel (a lid seen edge-on) is a
+    silhouette that puts nearly every voxel outside the link. Taken alone as free space it
+    carves the lever away (mean silhouette IoU over the other views under 0.5); with
+    free_space_min_views 2 (the default) that one view lowers the mean by under 0.02."""
+    from dataclasses import replace
+
+    w, h = 128, 96
+    bad = list(lever_views)
+    one = np.zeros_like(bad[10].mask)  # the label kept 1 pixel of the link, as laptop_mono_s1's frame 16 did
+    ys, xs = np.nonzero(bad[10].mask)
+    one[ys[0], xs[0]] = True
+    wall = np.full_like(bad[10].depth, 1.5)  # a wall 1.5 m away behind the lever in that view
+    bad[10] = replace(bad[10], depth=np.zeros_like(bad[10].depth), mask=one, scene_depth=wall)
+    others = [v for i, v in enumerate(lever_views) if i != 10]
+
+    def mean_iou(views, min_views):
+        filled, _ = carving.fill_views(views, 0.003)
+        m = mesh_from_views(filled, MeshingConfig(voxel_size=0.003, free_space_min_views=min_views), trunc=0.02)
+        r = [render_depth(m, v.K, v.c2w_cv, w, h) > 0 for v in others]
+        return float(np.mean([(a & v.mask).sum() / max((a | v.mask).sum(), 1) for a, v in zip(r, others)]))
+
+    good, bad2, bad1 = mean_iou(lever_views, 2), mean_iou(bad, 2), mean_iou(bad, 1)
+    assert good >= 0.83, good
+    assert bad2 >= good - 0.02, (good, bad2)
+    assert bad1 < 0.5, (good, bad1)

@@ -77,7 +77,16 @@ class MeshingConfig:
     ransac_seed: int = 0
     min_env_region_faces: int = 50  # smaller regions on an environment plane are dropped too
     carve: bool = True  # moving links: unmeasured mask pixels get the carved hull's depth (carving.py) ...
-    free_space: bool = True  # ... and the silhouettes' free space is fused too (fuse)
+    free_space: bool = True  # ... and the silhouettes' free space is fused too (fuse) ...
+    # ... where at least this many views' silhouettes put a voxel outside the link: one view whose label map
+    # missed the link (laptop_mono_s1's lid seen edge-on at frame 16, 1 of its 239 pixels labelled) carved all of
+    # it away. Replay IoU of the bench's analysed assets, 1 view -> 2: laptop_mono_s1 0.693 -> 0.728,
+    # liftchair_mono_s1 0.608 -> 0.707, cupboard_sensor_s0 door_2 0.661 -> 0.710, faucet / laptop / drawer
+    # sensor within +-0.004; ground-truth path (benchmarks/gt_check.sh) faucet lever 0.904 -> 0.903, cupboard
+    # door_2 0.913 -> 0.926. 3 and 5 views gain more on those assets (laptop_mono 0.817 / 0.845) but let the
+    # back of a small part's hub, outside the silhouettes of few views, stay (tests/test_carving.py lever: 0.72 <
+    # 0.75 worst view at 3)
+    free_space_min_views: int = 2
     scene_voxel_size: float = 0.02
     scene_face_budget: int = 60_000
     block_count: int = 40_000
@@ -97,14 +106,15 @@ class LinkView:
 
 
 def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: float,
-         weight_threshold: float, block_count: int = 40_000, free_space: bool = False) -> trimesh.Trimesh:
+         weight_threshold: float, block_count: int = 40_000, free_space: bool = False,
+         free_min_views: int = 1) -> trimesh.Trimesh:
     """TSDF-fuse the views and extract a triangle mesh (vertex colours when given).
 
     Voxel blocks are allocated around every valid pixel's point (open3d's own allocation
     from a depth image samples every 4th pixel, so a part a few pixels wide -- a faucet
     lever -- lost its rims). With ``free_space`` and views that carry ``mask`` and
-    ``scene_depth``, the silhouettes bound the TSDF from below as well
-    (:func:`_silhouette_free_space`)."""
+    ``scene_depth``, the silhouettes bound the TSDF from below as well, at voxels that at
+    least ``free_min_views`` silhouettes put outside the link (:func:`_silhouette_free_space`)."""
     import open3d as o3d
 
     views = list(views)
@@ -138,7 +148,7 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
     if n == 0:
         return trimesh.Trimesh()
     if free_space and all(v.mask is not None and v.scene_depth is not None for v in views):
-        _silhouette_free_space(vbg, views, voxel_size, trunc)
+        _silhouette_free_space(vbg, views, voxel_size, trunc, free_min_views)
     m = vbg.extract_triangle_mesh(weight_threshold=weight_threshold).to_legacy()
     V, F = np.asarray(m.vertices), np.asarray(m.triangles)
     if len(F) == 0:
@@ -148,11 +158,12 @@ def fuse(views: Iterable[LinkView], voxel_size: float, trunc: float, depth_max: 
     return trimesh.Trimesh(V, F, vertex_colors=C, process=False)
 
 
-def _silhouette_free_space(vbg, views: list[LinkView], voxel_size: float, trunc: float) -> None:
-    """Silhouettes as TSDF observations, in place: a voxel that some view's silhouette puts
-    outside the link is at least the bound of :func:`carving.silhouette_distance` away
-    from it, so its TSDF is raised to that (over ``trunc``) and a voxel no depth observed
-    gets it with one observation per such view. The masked depth alone says nothing
+def _silhouette_free_space(vbg, views: list[LinkView], voxel_size: float, trunc: float, min_views: int = 1) -> None:
+    """Silhouettes as TSDF observations, in place: a voxel that at least ``min_views`` views'
+    silhouettes put outside the link (one label map that missed the link must not carve
+    it) is at least the bound of :func:`carving.silhouette_distance` away from it, so its
+    TSDF is raised to that (over ``trunc``) and a voxel no depth observed gets it with one
+    observation per such view. The masked depth alone says nothing
     outside the link's pixels: where the link's side was never measured (the back of a
     faucet lever's hub, seen only from the front) the voxels beyond its rim stayed
     unobserved, marching cubes stopped a voxel short of the silhouette, and voxels
@@ -163,11 +174,12 @@ def _silhouette_free_space(vbg, views: list[LinkView], voxel_size: float, trunc:
     tsdf = vbg.attribute("tsdf").numpy().reshape(-1)  # views into the grid's memory
     weight = vbg.attribute("weight").numpy().reshape(-1)
     count, dist = carving.silhouette_distance(C, views, voxel_size)  # [M], [M]
-    f = flat[count > 0]
-    bound = np.minimum(dist[count > 0] / trunc, 1.0).astype(np.float32)
+    free = count >= max(min_views, 1)
+    f = flat[free]
+    bound = np.minimum(dist[free] / trunc, 1.0).astype(np.float32)
     seen = weight[f] > 0
     tsdf[f] = np.where(seen, np.maximum(tsdf[f], bound), bound)
-    weight[f] = np.where(seen, weight[f], count[count > 0])
+    weight[f] = np.where(seen, weight[f], count[free])
 
 
 def _canonical_order(V: np.ndarray, F: np.ndarray, C: np.ndarray | None):
@@ -243,7 +255,7 @@ def mesh_from_views(views: Iterable[LinkView], cfg: MeshingConfig | None = None,
     cfg = cfg or MeshingConfig()
     vs = voxel_size or cfg.voxel_size
     m = fuse(views, vs, trunc or cfg.trunc_voxels * vs, cfg.depth_max, cfg.weight_threshold, cfg.block_count,
-             cfg.free_space)
+             cfg.free_space, cfg.free_space_min_views)
     m = keep_components(m, cfg.min_component_fraction, keep, cfg.solid_component_area, cfg.speck_area)
     return simplify(m, face_budget or cfg.face_budget)
 

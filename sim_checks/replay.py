@@ -89,12 +89,26 @@ def depth_bar(cfg: ReplayConfig, spread: float | None, depth_m: float | None) ->
     return max(cfg.depth_median_max_m, cfg.depth_spread_factor * spread * depth_m)
 
 
+class _LazyDepths:
+    """A capture's depth maps as a sequence read on access: depth_spread looks at a third
+    of the frames, and a long full-resolution capture's depth does not fit in memory at once."""
+
+    def __init__(self, cap):
+        self.cap = cap
+
+    def __len__(self) -> int:
+        return self.cap.num_frames
+
+    def __getitem__(self, t: int) -> np.ndarray:
+        return self.cap.depth(int(t))
+
+
 def capture_depth_spread(cap) -> float:
     """How much the capture's depth disagrees with itself across views (relative;
     video2sim.depth_align.depth_spread through the capture's poses)."""
     from video2sim.depth_align import depth_spread
 
-    return depth_spread([cap.depth(t) for t in range(cap.num_frames)], cap.K, cap.c2w_cv)
+    return depth_spread(_LazyDepths(cap), cap.K, cap.c2w_cv)
 
 
 def tolerant_iou(pred: np.ndarray, gt: np.ndarray, tol_px: int) -> float:

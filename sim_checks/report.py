@@ -55,7 +55,7 @@ def replay_failures(rep: dict, cfg) -> list[str]:
             elif s["iou_min"] < cfg.iou_frame_min:
                 fails.append(f"link {name}: replay IoU {s['iou_min']:.3f} at frame {s['worst_frame']} "
                              f"< {cfg.iou_frame_min:.2f}")
-        e, bar = s["depth_median_err_m"], s.get("depth_max_m", cfg.depth_median_max_m)
+        e, bar = s["depth_median_err_m"], s["depth_max_m"]
         if e is not None and e > bar:
             why = (f" ({cfg.depth_spread_factor:g} x the capture's depth spread {100 * rep['depth_spread']:.1f} % x its "
                    f"median depth {s['depth_median_m']:.2f} m)" if bar > cfg.depth_median_max_m else "")

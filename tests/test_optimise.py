@@ -268,9 +268,10 @@ def test_analyze_passes_the_optimisation_options_through(monkeypatch, tmp_path):
     monkeypatch.setattr(pipeline, "analyze_full", fake)
     sample = Path(__file__).resolve().parents[1] / "samples" / "cabinet"
     rc = main(["analyze", str(sample), "--out", str(tmp_path / "a"), "--iterations", "7", "--seed", "3",
-               "--no-motion-loss", "--quiet"])
+               "--no-motion-loss", "--no-depth-loss", "--quiet"])
     assert rc == 0
     assert seen["iterations"] == 7 and seen["seed"] == 3 and seen["use_motion"] is False and seen["use_rend"] is True
+    assert seen["lambda_depth"] == 0.0
     assert seen["preset"] == "fast"
 
 
@@ -303,3 +304,56 @@ def test_a_held_slide_keeps_its_direction(synth_capture):
     assert np.allclose(res.parts[1].direction, unit[1], atol=1e-6)
     assert axis_angle_deg(res.parts[0].direction, unit[0]) > 0.01
     assert np.abs(res.parts[1].alpha - alpha_in).max() > 1e-4
+
+
+def test_depth_loss_values():
+    """losses.depth_loss: the mean relative error over pixels with observed depth and rendered
+    alpha over 0.5, each capped at trunc; zero (with a gradient path) where nothing counts."""
+    from video2sim.optimise.losses import depth_loss
+
+    alpha = torch.tensor([[1.0, 0.8, 0.2], [1.0, 1.0, 1.0]])
+    depth = torch.tensor([[2.1, 1.6, 0.4], [1.0, 3.0, 5.0]], requires_grad=True)  # sum of w z
+    obs = torch.tensor([[2.0, 2.0, 2.0], [0.0, 2.0, 2.0]])
+    # counted: (0,0) |2.1 - 2| / 2 = 0.05; (0,1) |2.0 - 2| = 0; (1,1) 0.5 -> cap 0.05; (1,2) 1.5 -> 0.05
+    loss = depth_loss(depth, alpha, obs, trunc=0.05)
+    assert float(loss) == pytest.approx(0.15 / 4, abs=1e-6)
+    loss.backward()
+    assert depth.grad[0, 0] > 0 and depth.grad[1, 1] == 0 and depth.grad[0, 2] == 0  # capped / uncounted: no pull
+    assert float(depth_loss(depth, alpha * 0.1, obs)) == 0.0
+
+
+def test_depth_loss_pulls_a_part_off_frame0s_depth_bias(synth_capture):
+    """Monocular depth errs differently in every frame, and the optimiser's part surfels start
+    from frame 0's alone. Here frame 0's depth on the door is 4 % too far (the other frames
+    exact). With the paper's losses only, the door's surfels keep that error (median 3.6 %
+    after the run: the images barely see depth) and the hinge moves 1.1 cm to fit it; with the
+    depth loss on the other frames and the door's ray scale (OptimConfig.lambda_depth,
+    lr_ray_scale) the surfels move to the surface those frames agree on (1.05 %; hinge 0.1 cm)."""
+    from video2sim.metrics import line_distance
+    from video2sim.optimise.gaussians import depth_normals
+
+    cap = load_transforms(synth_capture("cabinet", **TINY))
+    parts, labels, tracks, gt = gt_state(cap, 0.0, 0.0, seed=1)
+    true0 = cap.depth(0)
+    door = labels[0] == 1
+    w2c = np.linalg.inv(cap.c2w_cv[0])
+    errs, pe = {}, {}
+    for lam in (0.0, 100.0):
+        frames = load_frames(cap, labels, 1)
+        frames[0].depth = np.where(door, true0 * 1.04, true0).astype(np.float32)
+        frames[0].normal_cam = depth_normals(frames[0].depth, frames[0].K)
+        res = optimise(frames, parts, tracks, preset("fast", downscale=1, iterations=400, iter_judge=200,
+                                                    lambda_depth=lam), progress=False)
+        k = res.kept.index(1) + 1
+        X = res.scene.means.detach().numpy()[res.scene.part.numpy() == k].astype(np.float64)
+        Xc = X @ w2c[:3, :3].T + w2c[:3, 3]
+        px = np.floor(Xc[:, :2] / Xc[:, 2:] * [cap.K[0, 0], cap.K[1, 1]] + cap.K[:2, 2]).astype(int)
+        ok = (px[:, 0] >= 0) & (px[:, 0] < cap.width) & (px[:, 1] >= 0) & (px[:, 1] < cap.height)
+        ok[ok] &= door[px[ok, 1], px[ok, 0]]
+        errs[lam] = float(np.median(np.abs(Xc[ok, 2] / true0[px[ok, 1], px[ok, 0]] - 1)))
+        pm = res.parts[k - 1]
+        g = next(p for p in gt if p["id"] == 1)
+        pe[lam] = 100 * line_distance(pm.point, pm.direction, g["axis_point"], g["axis_direction"])
+        assert ("ray_scale" in res.stats) and (str(k) in res.stats["ray_scale"]) == (lam > 0)
+    assert errs[0.0] > 0.025 and errs[100.0] < 0.02, errs
+    assert pe[100.0] < 0.5 < pe[0.0], pe

@@ -23,6 +23,8 @@ def register(sub) -> None:
     p.add_argument("--no-rend-loss", action="store_true", help="ablation: drop the rendering loss")
     p.add_argument("--no-normal-loss", action="store_true", help="ablation: drop the normal loss")
     p.add_argument("--no-motion-loss", action="store_true", help="ablation: drop the motion loss")
+    p.add_argument("--no-depth-loss", action="store_true",
+                   help="ablation: drop the depth loss (not in the paper; OptimConfig.lambda_depth)")
     p.add_argument("--no-parallel-slides", action="store_true",
                    help="keep each slide's own direction (by default slides that agree within 5 deg share their "
                         "mean direction: video2sim/parallel.py)")
@@ -91,6 +93,8 @@ def run(args) -> int:
         overrides = {"device": args.device, "use_axis_init": not args.no_axis_init,
                      "use_rend": not args.no_rend_loss, "use_normal": not args.no_normal_loss,
                      "use_motion": not args.no_motion_loss}
+        if args.no_depth_loss:
+            overrides["lambda_depth"] = 0.0
         if args.iterations is not None:
             if args.iterations < 1:
                 raise UserError("--iterations must be at least 1")

@@ -36,6 +36,8 @@ class OptimConfig:
     # loss weights (paper Sec. 5.4)
     lambda_rend: float = 500.0
     lambda_normal: float = 500.0
+    lambda_depth: float = 0.0  # not in the paper: rendered vs observed depth of the sampled frames (losses.depth_loss)
+    lr_ray_scale: float = 2e-3  # with the depth loss: each part's surfels scale along frame 0's rays (one log scale)
     lambda_motion: float = 10.0
     lambda_dssim: float = 0.2
     shading: bool = True  # per-part, per-frame colour gain (train.Shading; not in the paper: the paper preset

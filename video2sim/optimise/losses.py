@@ -26,6 +26,19 @@ def normal_loss(rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (1.0 - (n * target[valid]).sum(-1).abs()).mean()
 
 
+def depth_loss(depth: torch.Tensor, alpha: torch.Tensor, observed: torch.Tensor, min_alpha: float = 0.5,
+               trunc: float = 0.05) -> torch.Tensor:
+    """mean over pixels with observed depth and rendered alpha > min_alpha of the relative
+    error |depth / alpha - observed| / observed, each capped at ``trunc`` (a depth edge, a
+    part where the static scene is rendered): depth [H, W] (sum of w z), alpha [H, W],
+    observed [H, W] metres (0 = invalid)."""
+    valid = (observed > 0) & (alpha > min_alpha)
+    if not bool(valid.any()):
+        return depth.sum() * 0.0
+    z = depth[valid] / alpha[valid]
+    return ((z - observed[valid]).abs() / observed[valid]).clamp_max(trunc).mean()
+
+
 def motion_loss(R: torch.Tensor, t: torch.Tensor, PA: torch.Tensor, PB: torch.Tensor,
                 trunc: float | None = None) -> torch.Tensor:
     """||Mat_{A->B} P_A - P_B|| / |P_A| for one part: R [3,3], t [3], corresponding points

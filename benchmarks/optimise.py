@@ -45,7 +45,7 @@ def main() -> None:
     kw = {"use_rend": not a.no_rend_loss, "use_normal": not a.no_normal_loss, "use_motion": not a.no_motion_loss,
           "add_later_frames": not a.no_later_frames}
     if a.no_depth_loss:
-        kw["lambda_depth"] = 0.0
+        kw.update(lambda_depth=0.0, lambda_depth_mono=None)
     kw.update({k: v for k, v in (("joint_init", a.joint_init), ("joint_param", a.joint_param)) if v})
     if a.iterations:
         kw["iterations"] = a.iterations

@@ -151,7 +151,8 @@ def test_perturbed_axis_recovered_with_rend_loss_only(synth_capture):
     off: it serves an init within a few degrees, and from 10 deg the Gaussians settle to the
     wrong axis first (door measured 7.3 deg with it)."""
     parts, res, gt = _run(synth_capture("cabinet", **TINY), iterations=700, iter_judge=200, use_normal=False,
-                          use_motion=False, joint_init="init", frame_warmup_frac_init=0.3, motion_freeze_frac=0.0)
+                          use_motion=False, lambda_depth=0.0, joint_init="init", frame_warmup_frac_init=0.3,
+                          motion_freeze_frac=0.0)
     assert res.kept == [1, 2]
     for k, pm in zip(res.kept, res.parts):
         assert axis_angle_deg(parts[k - 1].direction, gt[k]["axis_direction"]) == pytest.approx(10.0, abs=1e-6)
@@ -271,14 +272,15 @@ def test_analyze_passes_the_optimisation_options_through(monkeypatch, tmp_path):
                "--no-motion-loss", "--no-depth-loss", "--quiet"])
     assert rc == 0
     assert seen["iterations"] == 7 and seen["seed"] == 3 and seen["use_motion"] is False and seen["use_rend"] is True
-    assert seen["lambda_depth"] == 0.0
+    assert seen["lambda_depth"] == 0.0 and seen["lambda_depth_mono"] is None
     assert seen["preset"] == "fast"
 
 
 def test_monocular_like_depth_takes_the_monocular_settings():
     """for_depth: at the bench's sensor spreads (<= 0.0094) the configuration is unchanged; at
-    the monocular ones (>= 0.013) the axis point learns at lr_point_mono and the polish is off;
-    the paper preset keeps its own learning rate (and has no polish)."""
+    the monocular ones (>= 0.013) the axis point learns at lr_point_mono, the polish is off and
+    the depth loss on; the paper preset keeps its own learning rate (and has no polish and no
+    depth loss)."""
     from video2sim.optimise.config import for_depth
 
     fast = preset("fast")
@@ -286,8 +288,10 @@ def test_monocular_like_depth_takes_the_monocular_settings():
     mono = for_depth(fast, 0.013)
     assert mono.lr_point == pytest.approx(1e-3) and fast.lr_point == pytest.approx(4e-3)
     assert fast.polish_axes and not mono.polish_axes
+    assert fast.lambda_depth == 0.0 and mono.lambda_depth == pytest.approx(100.0)
     paper = preset("paper")
     assert for_depth(paper, 0.03).lr_point == paper.lr_point and not for_depth(paper, 0.03).polish_axes
+    assert for_depth(paper, 0.03).lambda_depth == 0.0
 
 
 def test_a_held_slide_keeps_its_direction(synth_capture):
@@ -322,38 +326,16 @@ def test_depth_loss_values():
     assert float(depth_loss(depth, alpha * 0.1, obs)) == 0.0
 
 
-def test_depth_loss_pulls_a_part_off_frame0s_depth_bias(synth_capture):
-    """Monocular depth errs differently in every frame, and the optimiser's part surfels start
-    from frame 0's alone. Here frame 0's depth on the door is 4 % too far (the other frames
-    exact). With the paper's losses only, the door's surfels keep that error (median 3.6 %
-    after the run: the images barely see depth) and the hinge moves 1.1 cm to fit it; with the
-    depth loss on the other frames and the door's ray scale (OptimConfig.lambda_depth,
-    lr_ray_scale) the surfels move to the surface those frames agree on (1.05 %; hinge 0.1 cm)."""
-    from video2sim.metrics import line_distance
-    from video2sim.optimise.gaussians import depth_normals
-
-    cap = load_transforms(synth_capture("cabinet", **TINY))
-    parts, labels, tracks, gt = gt_state(cap, 0.0, 0.0, seed=1)
-    true0 = cap.depth(0)
-    door = labels[0] == 1
-    w2c = np.linalg.inv(cap.c2w_cv[0])
-    errs, pe = {}, {}
-    for lam in (0.0, 100.0):
-        frames = load_frames(cap, labels, 1)
-        frames[0].depth = np.where(door, true0 * 1.04, true0).astype(np.float32)
-        frames[0].normal_cam = depth_normals(frames[0].depth, frames[0].K)
-        res = optimise(frames, parts, tracks, preset("fast", downscale=1, iterations=400, iter_judge=200,
-                                                    lambda_depth=lam), progress=False)
-        k = res.kept.index(1) + 1
-        X = res.scene.means.detach().numpy()[res.scene.part.numpy() == k].astype(np.float64)
-        Xc = X @ w2c[:3, :3].T + w2c[:3, 3]
-        px = np.floor(Xc[:, :2] / Xc[:, 2:] * [cap.K[0, 0], cap.K[1, 1]] + cap.K[:2, 2]).astype(int)
-        ok = (px[:, 0] >= 0) & (px[:, 0] < cap.width) & (px[:, 1] >= 0) & (px[:, 1] < cap.height)
-        ok[ok] &= door[px[ok, 1], px[ok, 0]]
-        errs[lam] = float(np.median(np.abs(Xc[ok, 2] / true0[px[ok, 1], px[ok, 0]] - 1)))
-        pm = res.parts[k - 1]
-        g = next(p for p in gt if p["id"] == 1)
-        pe[lam] = 100 * line_distance(pm.point, pm.direction, g["axis_point"], g["axis_direction"])
-        assert ("ray_scale" in res.stats) and (str(k) in res.stats["ray_scale"]) == (lam > 0)
-    assert errs[0.0] > 0.025 and errs[100.0] < 0.02, errs
-    assert pe[100.0] < 0.5 < pe[0.0], pe
+def test_perturbed_axis_recovered_with_the_depth_loss_only(synth_capture):
+    """The depth loss reaches the motions: the cabinet's axes tilted 10 deg and moved 2 cm, with
+    L_depth alone (no rendering, normal or motion loss; the settings of the L_rend-only test
+    above) the door's axis comes back under 2 deg and the drawer's slide under 6 deg
+    (measured 1.03 and 4.09; L_rend alone: under 1 and 3.6)."""
+    parts, res, gt = _run(synth_capture("cabinet", **TINY), iterations=700, iter_judge=200, use_rend=False,
+                          use_normal=False, use_motion=False, lambda_depth=100.0, joint_init="init",
+                          frame_warmup_frac_init=0.3, motion_freeze_frac=0.0, explain_min=-1.0, explain_min_init=-1.0)
+    # (the type decision weighs the rendering, normal and motion losses, all off here: it keeps both parts)
+    assert res.kept == [1, 2]
+    for k, pm in zip(res.kept, res.parts):
+        assert axis_angle_deg(parts[k - 1].direction, gt[k]["axis_direction"]) == pytest.approx(10.0, abs=1e-6)
+        assert axis_angle_deg(pm.direction, gt[k]["axis_direction"]) < (2.0 if k == 1 else 6.0), (k, pm.direction)

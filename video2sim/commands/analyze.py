@@ -24,7 +24,8 @@ def register(sub) -> None:
     p.add_argument("--no-normal-loss", action="store_true", help="ablation: drop the normal loss")
     p.add_argument("--no-motion-loss", action="store_true", help="ablation: drop the motion loss")
     p.add_argument("--no-depth-loss", action="store_true",
-                   help="ablation: drop the depth loss (not in the paper; OptimConfig.lambda_depth)")
+                   help="ablation: drop the depth loss (not in the paper; monocular-like depth only: "
+                        "OptimConfig.lambda_depth_mono)")
     p.add_argument("--no-parallel-slides", action="store_true",
                    help="keep each slide's own direction (by default slides that agree within 5 deg share their "
                         "mean direction: video2sim/parallel.py)")
@@ -94,7 +95,7 @@ def run(args) -> int:
                      "use_rend": not args.no_rend_loss, "use_normal": not args.no_normal_loss,
                      "use_motion": not args.no_motion_loss}
         if args.no_depth_loss:
-            overrides["lambda_depth"] = 0.0
+            overrides.update(lambda_depth=0.0, lambda_depth_mono=None)
         if args.iterations is not None:
             if args.iterations < 1:
                 raise UserError("--iterations must be at least 1")

@@ -36,8 +36,9 @@ class OptimConfig:
     # loss weights (paper Sec. 5.4)
     lambda_rend: float = 500.0
     lambda_normal: float = 500.0
-    lambda_depth: float = 0.0  # not in the paper: rendered vs observed depth of the sampled frames (losses.depth_loss)
-    lr_ray_scale: float = 2e-3  # with the depth loss: each part's surfels scale along frame 0's rays (one log scale)
+    lambda_depth: float = 0.0  # not in the paper: rendered vs observed depth (relative, capped at 5 %) of the
+    # sampled frames other than frame 0, whose depth made the surfels (losses.depth_loss); for_depth sets it to
+    # lambda_depth_mono under monocular-like depth
     lambda_motion: float = 10.0
     lambda_dssim: float = 0.2
     shading: bool = True  # per-part, per-frame colour gain (train.Shading; not in the paper: the paper preset
@@ -150,6 +151,14 @@ class OptimConfig:
     # runs (+0.07 to +0.13 cm), though its depth agreement rose: it is off there
     mono_spread: float = MONO_LIKE_SPREAD
     lr_point_mono: float | None = 1e-3  # m; None: lr_point
+    lambda_depth_mono: float | None = 100.0  # None: lambda_depth. Under monocular depth the parts' surfels carry
+    # frame 0's own depth error and the axes move to fit it (fridge_mono_s1 with frame 0's exact depth swapped in:
+    # PE 4.80 / 1.88 / 0.25 -> 1.63 / 1.03 / 0.87 cm); the other frames' depth, each wrong in its own way, pulls the
+    # motions toward what they agree on. Mono bench (fast, seed 0, 19 parts): mean PE 1.85 -> 1.52 cm, AE 0.96 ->
+    # 0.93 deg, IoU 0.852 -> 0.851; frame 0 included: PE 1.41, AE 0.96; lambda 300: PE 1.75, AE 0.91. A per-part
+    # scale of the surfels along frame 0's rays as well: PE 1.66, AE 0.95, IoU 0.844 (it pushed the flat door's
+    # slider behind the panel it slides over: IoU 0.97 -> 0.87). Sensor bench at 100: AE 0.262 -> 0.298 deg (the
+    # drawers' shared slide 0.13 -> 0.21), PE 0.067 -> 0.072 cm: there the polish fits the axes to the depth already
     polish_axes_mono: bool = False
     polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
     polish_min_gain: float = 0.0
@@ -168,18 +177,20 @@ class OptimConfig:
 def for_depth(cfg: OptimConfig, spread: float | None) -> OptimConfig:
     """The configuration for a capture whose depth disagrees with itself across views by
     ``spread`` (depth_align.depth_spread, the init's preprocess block): at or above
-    cfg.mono_spread the monocular settings replace lr_point and polish_axes."""
+    cfg.mono_spread the monocular settings replace lr_point, polish_axes and lambda_depth."""
     if spread is None or spread < cfg.mono_spread:
         return cfg
     return replace(cfg, lr_point=cfg.lr_point if cfg.lr_point_mono is None else cfg.lr_point_mono,
-                   polish_axes=cfg.polish_axes and cfg.polish_axes_mono)
+                   polish_axes=cfg.polish_axes and cfg.polish_axes_mono,
+                   lambda_depth=cfg.lambda_depth if cfg.lambda_depth_mono is None else cfg.lambda_depth_mono)
 
 
 def preset(name: str, **overrides) -> OptimConfig:
     """``paper``: the paper's iterations and thresholds at full resolution. ``fast``: fewer
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
-        cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False, lr_point_mono=None)
+        cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False, lr_point_mono=None,
+                          lambda_depth_mono=None)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

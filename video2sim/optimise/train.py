@@ -1,6 +1,7 @@
 """The optimisation loop (paper Sec. 4.4-4.5): each iteration samples two states A, B,
 poses every part's Gaussians with its screw motion, renders both states with their
-cameras and minimises lambda_rend L_rend + lambda_normal L_normal + lambda_motion L_motion;
+cameras and minimises lambda_rend L_rend + lambda_normal L_normal + lambda_motion L_motion
+(+ lambda_depth L_depth on the frames other than frame 0, not in the paper: OptimConfig);
 at iter_judge the parts are classified and the non-moving ones pruned into GS^0."""
 
 from __future__ import annotations
@@ -95,10 +96,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     shade = Shading(len(parts) + 1, n, dev) if cfg.shading else None  # per-part, per-frame colour gain
     if shade is not None:  # appearance: it settles with the Gaussians while the motions are held
         groups += [{"params": [shade.log_gain], "lr": cfg.lr_shading}]
-    ray = None  # per-part log scale of its surfels along frame 0's rays (OptimConfig.lr_ray_scale)
-    if cfg.lambda_depth > 0 and cfg.lr_ray_scale > 0 and motions:  # a scene parameter: it learns while the
-        ray = torch.zeros(len(parts) + 1, device=dev, requires_grad=True)  # motions are held
-        groups += [{"params": [ray], "lr": cfg.lr_ray_scale}]
     n_scene_groups = len(groups)  # the motion groups follow
     held_dir = {}  # part id -> its direction's param group, while held
     for k, m in motions.items():
@@ -107,8 +104,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         groups += [{"params": [m.direction], "lr": 0.0 if k in held_dir else cfg.lr_direction}, {"params": [m.point], "lr": cfg.lr_point},
                    {"params": [m.dphi], "lr": cfg.lr_dphi if cfg.joint_param == "increments" else cfg.lr_phi},
                    {"params": [m.dalpha], "lr": cfg.lr_dalpha if cfg.joint_param == "increments" else cfg.lr_alpha}]
-    cam0 = _t(frames[0].c2w[:3, 3], dev)
-    ray_log: dict = {}  # part id -> log scale baked so far
     opt = torch.optim.Adam(groups, eps=1e-15)
     base_lr = [g["lr"] for g in opt.param_groups]
     gamma = cfg.lr_final_frac ** (1.0 / max(1, cfg.iterations))
@@ -137,7 +132,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     t_loop = time.perf_counter()
     for it in bar:
         if it == cfg.iter_judge:
-            ray_log = bake_ray_scale(scene, ray, cam0, ray_log)
             judged = _judge(scene, motions, radius, cfg, data, stats, init_types)
             for k, i in held_dir.items():  # a held slide judged a turn after all: its axis is free again
                 if judged.get(k) not in (None, "T"):
@@ -152,12 +146,11 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             a = 0  # the canonical frame anchors the joint values (OptimConfig.frame0_share)
         opacities = torch.sigmoid(scene.opacity_logits)
         scales = scene.log_scales.exp()
-        means = scene.means if ray is None else ray_scaled(scene.means, scene.part, ray, cam0)
         l_r = l_n = l_m = l_d = torch.zeros((), device=dev)
         for f in (a, b):
-            if not (cfg.use_rend or cfg.use_normal):
-                break
-            mu, qu = posed(means, scene.quats, scene.part, motions, int(f))
+            if not (cfg.use_rend or cfg.use_normal or (dep is not None and f != 0)):
+                continue
+            mu, qu = posed(scene.means, scene.quats, scene.part, motions, int(f))
             out = _draw(mu, qu, scales, opacities, scene, view[f], Ks[f], w, h, bg, cfg, data["cull"], shade, int(f))
             if cfg.use_rend:
                 l_r = l_r + rend_loss(out["rgb"], img[f], cfg.lambda_dssim) / 2
@@ -192,8 +185,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             bar.set_postfix(rend=f"{rec['rend']:.4f}", normal=f"{rec['normal']:.3f}", motion=f"{rec['motion']:.4f}",
                             parts=len(motions))
     t_end = time.perf_counter()
-    ray_log = bake_ray_scale(scene, ray, cam0, ray_log)
-    stats["ray_scale"] = {str(k): float(np.expm1(v)) for k, v in ray_log.items()}
     if cfg.iterations <= cfg.iter_judge:
         judged = _judge(scene, motions, radius, cfg, data, stats, init_types)
     result_parts, kept = [], []
@@ -208,27 +199,6 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     timing = {"optimise_s": t_end - t_start, "scene_init_s": t_loop - t_start, "iter_s": (t_end - t_loop) / its}
     stats.update(gaussians=int(len(scene.means)), width=w, height=h, iterations=cfg.iterations)
     return OptimResult(result_parts, kept, scene, history, judged, timing, stats, shade)
-
-
-def ray_scaled(means: torch.Tensor, part: torch.Tensor, ray: torch.Tensor, cam0: torch.Tensor) -> torch.Tensor:
-    """means [N, 3] of parts part [N] moved along frame 0's rays (from its camera centre cam0
-    [3]) by exp(ray[part]) (ray [K + 1] log scales; the static scene, 0, is not moved)."""
-    s = torch.exp(torch.where(part > 0, ray[part.clamp(0, len(ray) - 1)], torch.zeros_like(ray[part])))
-    return cam0 + (means - cam0) * s[:, None]
-
-
-def bake_ray_scale(scene: GaussianScene, ray: torch.Tensor | None, cam0: torch.Tensor, baked: dict) -> dict:
-    """The ray scales moved into the surfels' means and sizes (frame 0 renders the same), the
-    log scales reset to 0. Returns ``baked`` {part id: log scale} with these added."""
-    if ray is None:
-        return baked
-    with torch.no_grad():
-        scene.means.copy_(ray_scaled(scene.means, scene.part, ray, cam0))
-        k = scene.part > 0
-        scene.log_scales[k] += ray[scene.part[k]][:, None]
-        out = {i: baked.get(i, 0.0) + float(ray[i]) for i in range(1, len(ray)) if bool((scene.part == i).any())}
-        ray.zero_()
-    return out
 
 
 def _init_inliers(pm: PartMotion, Xt: np.ndarray, tol: float) -> np.ndarray:

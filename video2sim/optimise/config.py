@@ -155,7 +155,8 @@ class OptimConfig:
     # frame 0's own depth error and the axes move to fit it (fridge_mono_s1 with frame 0's exact depth swapped in:
     # PE 4.80 / 1.88 / 0.25 -> 1.63 / 1.03 / 0.87 cm); the other frames' depth, each wrong in its own way, pulls the
     # motions toward what they agree on. Mono bench (fast, seed 0, 19 parts): mean PE 1.85 -> 1.52 cm, AE 0.96 ->
-    # 0.93 deg, IoU 0.852 -> 0.851; frame 0 included: PE 1.41, AE 0.96; lambda 300: PE 1.75, AE 0.91. A per-part
+    # 0.93 deg, IoU 0.852 -> 0.851 (seed 1, fridge + cupboard: AE 0.97 -> 0.88, PE 1.15 -> 1.47: the PE change is
+    # within the run-to-run spread); frame 0 included: PE 1.41, AE 0.96; lambda 300: PE 1.75, AE 0.91. A per-part
     # scale of the surfels along frame 0's rays as well: PE 1.66, AE 0.95, IoU 0.844 (it pushed the flat door's
     # slider behind the panel it slides over: IoU 0.97 -> 0.87). Sensor bench at 100: AE 0.262 -> 0.298 deg (the
     # drawers' shared slide 0.13 -> 0.21), PE 0.067 -> 0.072 cm: there the polish fits the axes to the depth already

@@ -6,7 +6,7 @@ translation and its whole motion explain at iter_judge; a component needs >= exp
 
     python benchmarks/optimise.py CAPTURE [CAPTURE ...] [--preset fast] [--iterations N]
         [--perturb 10] [--offset 0.02] [--joint-init init|zero] [--joint-param absolute|increments]
-        [--joint-scale 0.9] [--no-rend-loss --no-normal-loss --no-motion-loss --no-depth-loss]
+        [--joint-scale 0.9] [--no-rend-loss --no-normal-loss --no-motion-loss]
 
 The initial joint values (used by --joint-init init, the default) are the true ones x
 --joint-scale; J0 / J is the mean per-frame joint error before / after (deg for R and RT
@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int)
     ap.add_argument("--perturb", type=float, default=10.0)
     ap.add_argument("--offset", type=float, default=0.02)
-    for flag in ("rend", "normal", "motion", "depth"):
+    for flag in ("rend", "normal", "motion"):
         ap.add_argument(f"--no-{flag}-loss", action="store_true")
     ap.add_argument("--no-later-frames", action="store_true")
     ap.add_argument("--joint-init", choices=("init", "zero"))
@@ -44,8 +44,6 @@ def main() -> None:
     a = ap.parse_args()
     kw = {"use_rend": not a.no_rend_loss, "use_normal": not a.no_normal_loss, "use_motion": not a.no_motion_loss,
           "add_later_frames": not a.no_later_frames}
-    if a.no_depth_loss:
-        kw.update(lambda_depth=0.0, lambda_depth_mono=None)
     kw.update({k: v for k, v in (("joint_init", a.joint_init), ("joint_param", a.joint_param)) if v})
     if a.iterations:
         kw["iterations"] = a.iterations

@@ -148,7 +148,8 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
         scales = scene.log_scales.exp()
         l_r = l_n = l_m = l_d = torch.zeros((), device=dev)
         for f in (a, b):
-            if not (cfg.use_rend or cfg.use_normal or (dep is not None and f != 0)):
+            use_depth = dep is not None and f != 0  # frame 0's depth made the surfels; the others check it
+            if not (cfg.use_rend or cfg.use_normal or use_depth):
                 continue
             mu, qu = posed(scene.means, scene.quats, scene.part, motions, int(f))
             out = _draw(mu, qu, scales, opacities, scene, view[f], Ks[f], w, h, bg, cfg, data["cull"], shade, int(f))
@@ -156,7 +157,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
                 l_r = l_r + rend_loss(out["rgb"], img[f], cfg.lambda_dssim) / 2
             if cfg.use_normal:
                 l_n = l_n + normal_loss(out["normal"], nrm[f]) / 2
-            if dep is not None and f != 0:  # frame 0's depth made the surfels; the others check it
+            if use_depth:
                 l_d = l_d + depth_loss(out["depth"], out["alpha"], dep[f]) / 2
         for k, (Xt, ok) in trk.items():
             if k not in motions:

@@ -20,6 +20,20 @@ def test_shipped_suite_covers_categories_and_hard_cases():
     assert len({s["id"] for s in specs}) == len(specs)
 
 
+def test_heldout_suite_is_the_main_suites_scenes_at_an_untuned_seed():
+    main = load_suite()
+    held = load_suite("heldout")
+    standard = {(s["category"], s["depth"]): s["seed"] for s in main if not (s["pose_noise"] or s["slow"])}
+    assert {(s["category"], s["depth"]) for s in held} == set(standard)  # every standard scene, once
+    assert len(held) == len(standard) == 18
+    for s in held:
+        assert s["seed"] != standard[(s["category"], s["depth"])], s["id"]
+        assert s["frames"] == 60 and s["size"] == "256x192" and not s["pose_noise"] and not s["slow"]
+    assert not {s["id"] for s in held} & {s["id"] for s in main}  # cached captures never collide
+    with pytest.raises(Exception, match="heldout"):
+        load_suite("no_such_suite")
+
+
 @pytest.fixture
 def tiny_suite(tmp_path):
     suite = {"defaults": {"frames": 6, "size": "96x72", "pose_noise": False, "slow": False},

@@ -20,10 +20,20 @@ SUITE = Path(__file__).with_name("suite.json")
 DEFAULT_METHOD = "video2sim analyze {capture} --out {out}"
 
 
+def suite_path(name: str | Path) -> Path:
+    """A suite file, or the name of one packaged beside suite.json ("suite", "heldout")."""
+    path = Path(name)
+    if path.exists() or path.parent != Path(".") or path.suffix:
+        return path
+    packaged = SUITE.with_name(f"{path.name}.json")
+    return packaged if packaged.exists() else path
+
+
 def load_suite(path: str | Path = SUITE, only: list[str] | None = None) -> list[dict]:
-    path = Path(path)
+    path = suite_path(path)
     if not path.exists():
-        raise UserError(f"suite file {path} not found: pass --suite FILE (see video2sim/bench/suite.json)")
+        raise UserError(f"suite file {path} not found: pass --suite FILE or a packaged suite's name "
+                        "(suite, heldout; see video2sim/bench/)")
     suite = json.loads(path.read_text())
     specs = [{**suite.get("defaults", {}), **s} for s in suite["scenes"]]
     if only:

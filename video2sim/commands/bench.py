@@ -10,7 +10,8 @@ def register(sub) -> None:
     from video2sim.bench import DEFAULT_METHOD
 
     p = sub.add_parser("bench", help="synthesise the suite, run an analysis on each scene, print Table-1 summaries")
-    p.add_argument("--suite", help="suite JSON (default: video2sim/bench/suite.json)")
+    p.add_argument("--suite", help="suite JSON, or a packaged suite's name: suite (the default, "
+                   "video2sim/bench/suite.json) or heldout (seed 2 of every scene, tuned on by nothing)")
     p.add_argument("--out", default="bench_out", help="working folder (captures are cached here)")
     p.add_argument("--method", default=DEFAULT_METHOD,
                    help="analysis command; {capture} and {out} are replaced per scene (default: %(default)s)")

@@ -57,3 +57,23 @@ def test_swivel_rise_seen_only_by_the_reversed_pass(synth_capture, tmp_path):
     part = json.loads((tmp_path / "p" / "analysis.json").read_text())["parts"][0]
     assert part["pitch"] is None  # turn and rise are independent: cylindrical, not helical
     assert max(part["translation"]) >= 0.06  # true rise ~0.09 m
+
+
+def test_forward_chance_counts_forward_seeds_in_the_frame0_footprint():
+    """initialise._forward_chance: forward seed pixels inside a reversed-pass part's frame-0
+    footprint (its points projected, closed by 2 px) per reversed track. A 10 x 10 px patch at
+    z = 1 m, 100 reversed tracks; 30 seeds inside, 10 one pixel outside its edge (within the
+    closing), 60 far away -> (30 + 10) / 100."""
+    from video2sim.initialise import _forward_chance
+
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+    c2w = np.eye(4)[None].repeat(3, 0)
+    u, v = np.meshgrid(np.arange(20, 30) + 0.5, np.arange(10, 20) + 0.5)  # pixel centres of the patch
+    X0 = np.stack([(u.ravel() - 50) / 100, (v.ravel() - 40) / 100, np.ones(u.size)], 1)  # [100, 3]
+    rng = np.random.default_rng(0)
+    inside = np.c_[rng.uniform(20, 30, 30), rng.uniform(10, 20, 30)]
+    edge = np.c_[np.full(10, 30.5), rng.uniform(10, 20, 10)]  # the column just right of the patch
+    far = np.c_[rng.uniform(60, 99, 60), rng.uniform(50, 79, 60)]
+    seeds = np.concatenate([inside, edge, far, np.full((5, 2), np.nan)])
+    assert _forward_chance(X0, seeds, 100, K, c2w, (80, 100)) == 0.4
+    assert _forward_chance(X0, far, 100, K, c2w, (80, 100)) == 0.0

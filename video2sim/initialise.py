@@ -32,6 +32,12 @@ class AxisConfig:
     occam_ratio: float = 1.5  # R or T instead of RT if its track residual (75th percentile) is within this factor
     pitch_rms_frac: float = 0.1  # helical if |alpha - pitch*phi| rms <= this x max|alpha| (and <= 1 cm)
     max_reverse_area_ratio: float = 0.5  # a part found in the reversed video: its frame-0 / last-frame image area
+    # above this, frame 0 shows it as well and it was the forward pass's to find (its reversed copies were duplicates
+    # or occlusion slips) ...
+    min_forward_chance: float = 0.25  # ... if the forward pass had its chance: it seeded at least this many tracks in
+    # the part's frame-0 footprint per track the reversed pass has on it. laptop_sensor_s2's lid, dark and seen at a
+    # grazing angle at frame 0, got 91 forward seeds there (33 on the lid itself) against 496 reversed tracks, at an
+    # area ratio of 0.501: it was dropped and the analysis found no part at all
     # depth-score gain (per point and frame) a part found by both passes needs to take the joined motion; a veto more
     # than a test: the 30-frame swivel's tracked 9 cm rise scores 0.002 below the turn alone (the turn refined with its
     # joint values against depth), the 60-frame one 0.026 above; a door's reversed copy loses 0.04 and 0.18
@@ -416,6 +422,8 @@ def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = Tr
         else:
             ims, dps, cw, cl, f1, f2 = images, depths, c2w, clouds, fw, bw
         tr = chain(f1, f2, dps, K, cw, {0: seed_grid(dps[0], cfg.track_stride)}, images=ims)
+        if not rev:
+            seeds0 = tr.uv[:, 0]  # [M, 2] the forward pass's seed pixels at frame 0
         z0 = depth_at(dps[0], tr.uv[:, 0])
         cand = moving_candidates(tr, z0, cfg.seg, free_space_evidence(tr, dps, K, cw, cfg.seg))
         found: list[tuple[PartMotion, np.ndarray, dict]] = []
@@ -447,7 +455,8 @@ def detect_parts(images, depths, fw, bw, K, c2w, clouds, cfg, reverse: bool = Tr
                                                                           or _same_surface(g, f, n))]
             if dup:  # found forward already: the forward copy is kept, joined by what only the reversed pass saw
                 out[dup[0]] = _join_passes(out[dup[0]], f, n, cfg.axis, clouds, K, c2w)
-            elif not (rev and _foreshortening(X0, X_ref, K, c2w, depths[0].shape) > cfg.axis.max_reverse_area_ratio):
+            elif not (rev and _foreshortening(X0, X_ref, K, c2w, depths[0].shape) > cfg.axis.max_reverse_area_ratio
+                      and _forward_chance(X0, seeds0, len(idx), K, c2w, depths[0].shape) >= cfg.axis.min_forward_chance):
                 out.append(f)  # (a reversed-pass part that frame 0 shows as well: the forward pass had its chance)
     return out
 
@@ -515,6 +524,21 @@ def _foreshortening(X0: np.ndarray, X_ref: np.ndarray, K, c2w, shape) -> float:
     a0 = (cv2.dilate(_footprint(X0, K, c2w[0], shape), ker) > 0).sum()
     a1 = (cv2.dilate(_footprint(X_ref, K, c2w[-1], shape), ker) > 0).sum()
     return float(a0) / max(float(a1), 1.0)
+
+
+def _forward_chance(X0: np.ndarray, seeds0: np.ndarray, n_tracks: int, K, c2w, shape) -> float:
+    """Forward-pass seed pixels seeds0 [M, 2] inside a reversed-pass part's frame-0 footprint
+    (its points X0 [G, 3] carried to frame 0, the footprint closed over the seed grid) per
+    track the reversed pass has on the part (n_tracks)."""
+    import cv2
+
+    from video2sim.segment import _footprint
+
+    fp = cv2.dilate(_footprint(X0, K, c2w[0], shape), np.ones((5, 5), np.uint8)) > 0
+    px = np.floor(seeds0[np.isfinite(seeds0).all(1)]).astype(int)
+    h, w = shape
+    px = px[(px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)]
+    return float(fp[px[:, 1], px[:, 0]].sum()) / max(n_tracks, 1)
 
 
 def _same_surface(a: Found, b: Found, n: int, max_deg: float = 15.0, min_overlap: float = 0.5,

@@ -211,3 +211,81 @@ def test_a_part_moving_along_the_epipolar_lines_is_kept_by_its_shift():
     assert _epi_score(tr, idx, T, epi, cfg) < cfg.static_epi_px  # the premise: its pixels alone look static
     groups = group_rigid(tr, np.ones(300, bool), z0, cfg, K=K, c2w=c2w)
     assert any(len(g.tracks) >= 270 for g in groups), [len(g.tracks) for g in groups]
+
+
+def _ease(t, a, b, s):
+    """A drawer pulled out by s metres in frames a-b, smoothly (zero speed at both ends). -> [N]"""
+    u = np.clip((t - a) / (b - a), 0.0, 1.0)
+    return s * (3 * u ** 2 - 2 * u ** 3)
+
+
+def test_stacked_drawers_opening_one_after_another_are_cut_apart_by_their_timing():
+    """drawer_sensor_s2 (held-out seed): three drawers stacked one above the other, 1.5 m away,
+    slide the same way by 18, 16 and 21 cm in frames 36-48, 45-57 and 21-33, each starting while
+    the one before is still moving. There RANSAC's group held the first two (224 + 182 tracks):
+    at the last frame one slide explains both, and while they move a turn about a line under
+    them fits the upper one's lead within the fit threshold (3 cm). Given all three drawers'
+    tracks as one group's members, segment._split_by_timing must keep one drawer's tracks: at
+    least 95 % of what it keeps from one drawer, and at least 90 % of that drawer."""
+    from video2sim.segment import _split_by_timing, _thresh
+
+    rng = np.random.default_rng(11)
+    n_frames = 60
+    t = np.arange(n_frames)
+    parts = [(_slab(rng, [0.0, 1.5, 0.55], 220, (0.4, 0.15)), _ease(t, 36, 48, 0.18)),
+             (_slab(rng, [0.0, 1.5, 0.39], 200, (0.4, 0.15)), _ease(t, 45, 57, 0.16)),
+             (_slab(rng, [0.0, 1.5, 0.23], 260, (0.4, 0.15)), _ease(t, 21, 33, 0.21))]
+    tr, lab = _tracks(parts, 0.003, rng)
+    thr = _thresh(np.full(len(lab), 1.5), SegConfig().fit_abs, SegConfig().fit_rel)
+    members = _split_by_timing(tr, np.arange(len(lab)), thr, SegConfig())
+    counts = np.bincount(lab[members], minlength=3)
+    assert counts.max() >= 0.95 * len(members), counts.tolist()
+    assert counts.max() >= 0.9 * [220, 200, 260][int(counts.argmax())], counts.tolist()
+
+
+def test_a_seat_that_turns_then_rises_is_not_cut_by_its_timing():
+    """A swivel seat (0.45 m across, 1.5 m away) turns 50 deg about a vertical axis in frames
+    5-30, then rises 10 cm in frames 30-50: its rim's tracks reach half their largest
+    displacement during the turn, some of those near the axis during the rise, 10+ frames
+    later. It is one body: either set's motion follows the other's tracks in every frame
+    (segment._break_away is false), and segment._split_by_timing must keep all its tracks
+    (with _break_away forced true it drops 37 of 400)."""
+    from video2sim.geometry import screw_transforms
+    from video2sim.segment import _split_by_timing, _thresh
+
+    rng = np.random.default_rng(4)
+    n_frames = 60
+    t = np.arange(n_frames)
+    r = np.sqrt(rng.uniform(0, 1, 400)) * 0.225
+    a = rng.uniform(0, 2 * np.pi, 400)
+    P = np.column_stack([r * np.cos(a), 1.5 + r * np.sin(a), np.full(400, 0.5)])  # [400, 3]
+    phi = np.radians(50) * np.clip((t - 5) / 25, 0, 1)
+    alpha = 0.10 * np.clip((t - 30) / 20, 0, 1)
+    M = screw_transforms([0.0, 0.0, 1.0], [0.0, 1.5, 0.5], phi, alpha)  # [N, 4, 4]
+    xyz = np.einsum("tij,pj->pti", M[:, :3, :3], P) + M[None, :, :3, 3] + rng.normal(0, 0.003, (400, n_frames, 3))
+    tr = Tracks(np.zeros(xyz.shape[:2] + (2,)), xyz, np.zeros(400, int))
+    thr = _thresh(np.full(400, 1.5), SegConfig().fit_abs, SegConfig().fit_rel)
+    kept = _split_by_timing(tr, np.arange(400), thr, SegConfig())
+    assert len(kept) == 400
+
+
+def test_touching_drawers_that_move_at_different_times_are_not_merged():
+    """drawer_sensor_s2: two stacked, touching drawers slide 22.5 and 23.3 cm in frames 6-18 and
+    12-24. Each drawer's motion explains the other's tracks within 3x the fit threshold (80th
+    percentile: after frame 24 they stand level), merge_groups' bar for touching groups, and
+    the two came out as one part. Given as two groups with their own motions, they must stay
+    two (without segment._timings_apart in merge_groups they are merged)."""
+    from video2sim.segment import Group, _per_frame_transforms, _thresh, merge_groups
+
+    rng = np.random.default_rng(2)
+    n_frames = 60
+    t = np.arange(n_frames)
+    parts = [(_slab(rng, [0.0, 1.5, 0.4], 250, (0.4, 0.15)), _ease(t, 6, 18, 0.225)),
+             (_slab(rng, [0.0, 1.5, 0.25], 250, (0.4, 0.15)), _ease(t, 12, 24, 0.233))]
+    tr, lab = _tracks(parts, 0.003, rng)
+    cfg = SegConfig()
+    thr = _thresh(np.full(len(lab), 1.5), cfg.fit_abs, cfg.fit_rel)
+    groups = [Group(np.flatnonzero(lab == k), _per_frame_transforms(tr, np.flatnonzero(lab == k), thr, rng))
+              for k in (0, 1)]
+    out = merge_groups(tr, groups, thr, rng, cfg=cfg)
+    assert sorted(len(g.tracks) for g in out) == [250, 250]

@@ -13,6 +13,7 @@ from tqdm import tqdm
 
 from video2sim.atomic import write_atomically
 from video2sim.capture import Capture, write_label_map
+from video2sim.depth_align import MONO_LIKE_SPREAD, depth_spread
 from video2sim.errors import UserError
 from video2sim.flow import make_flow
 from video2sim.geometry import GL_TO_CV
@@ -105,7 +106,10 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     from video2sim.icp import frame_cloud
 
     clouds = [frame_cloud(d, cap.K, c2w[i]) for i, d in enumerate(depths)]
-    found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, cfg)
+    spread = depth_spread(depths, cap.K, c2w)
+    # under monocular-like depth the grouping does not cut groups by their tracks' timing (SegConfig.split_by_timing)
+    dcfg = cfg if spread < MONO_LIKE_SPREAD else replace(cfg, seg=replace(cfg.seg, split_by_timing=False))
+    found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, dcfg)
     found += find_small_parts(images, depths, fw, bw, cap.K, c2w, clouds, found, cfg)  # small handles (DESIGN.md)
     t_init = time.perf_counter()
 
@@ -140,7 +144,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     hinge_info = {str(new): hinge_info[str(old)] for new, old in enumerate(kept, start=1) if str(old) in hinge_info}
     # after the labels: they test each frame's depth, and the slides fitted to the pixels no longer agree with
     # monocular depth there (drawer_mono_s1 with the labels from them: 2 of 5 drawers lost, IoU 0.87 -> 0.29)
-    slides, spread = _fit_slides(found, motions, depths, cap.K, c2w, cfg.slide)
+    slides = _fit_slides(found, motions, depths, cap.K, c2w, cfg.slide, spread)
     t_seg = time.perf_counter()
     track_out = {k: {"X0": f.X0, "Xt": f.Xt} for k, f in enumerate(found, start=1)}
     timing = {"preprocess_s": t_pre - t0, "init_s": t_init - t_pre, "segmentation_s": t_seg - t_init,
@@ -168,20 +172,16 @@ def _drop_unsupported(found: list, motions: list, labels: list, depths, K, c2w, 
     return found, motions, labels, kept
 
 
-def _fit_slides(found, motions: list, depths, K, c2w, cfg: SlideFitConfig) -> tuple[dict, float]:
-    """Under depth that disagrees with itself across views (depth_align.depth_spread >=
-    cfg.min_spread: monocular-like) each T part's direction and slide values re-fitted to
-    its tracks' pixels (slide_fit.py), in ``motions`` in place. Returns ({part id: fit
-    info}, the spread)."""
-    from video2sim.depth_align import depth_spread
-
-    spread = depth_spread(depths, K, c2w)
+def _fit_slides(found, motions: list, depths, K, c2w, cfg: SlideFitConfig, spread: float) -> dict:
+    """Under depth that disagrees with itself across views (``spread``, depth_align.depth_spread,
+    >= cfg.min_spread: monocular-like) each T part's direction and slide values re-fitted to
+    its tracks' pixels (slide_fit.py), in ``motions`` in place. Returns {part id: fit info}."""
     out = {}
     if spread >= cfg.min_spread:
         for k, (f, pm) in enumerate(zip(found, motions), start=1):
             if pm.motion_type == "T":
                 motions[k - 1], out[str(k)] = fit_slide(pm, f.Xt, K, c2w, cfg)
-    return out, spread
+    return out
 
 
 def run_init(cap: Capture, cfg: InitConfig, progress: bool = True) -> InitResult:

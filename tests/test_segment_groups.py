@@ -289,3 +289,17 @@ def test_touching_drawers_that_move_at_different_times_are_not_merged():
               for k in (0, 1)]
     out = merge_groups(tr, groups, thr, rng, cfg=cfg)
     assert sorted(len(g.tracks) for g in out) == [250, 250]
+
+
+def test_the_timing_cut_is_off_under_monocular_like_depth():
+    """analyze.detection_config: at the bench's sensor spreads (0.4-0.9 %) the grouping cuts by
+    timing; from depth_align.MONO_LIKE_SPREAD (1 %) on it does not (on drawer_mono_s1 and
+    drawer_mono_s2 the cut lost a drawer each). The rest of the config is left as it was."""
+    from video2sim.analyze import InitConfig, detection_config
+    from video2sim.depth_align import MONO_LIKE_SPREAD
+
+    cfg = InitConfig()
+    assert detection_config(cfg, 0.004).seg.split_by_timing and detection_config(cfg, 0.0094).seg.split_by_timing
+    mono = detection_config(cfg, MONO_LIKE_SPREAD)
+    assert not mono.seg.split_by_timing and not detection_config(cfg, 0.039).seg.split_by_timing
+    assert mono.seg.fit_abs == cfg.seg.fit_abs and mono.axis == cfg.axis

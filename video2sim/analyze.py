@@ -107,9 +107,7 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
 
     clouds = [frame_cloud(d, cap.K, c2w[i]) for i, d in enumerate(depths)]
     spread = depth_spread(depths, cap.K, c2w)
-    # under monocular-like depth the grouping does not cut groups by their tracks' timing (SegConfig.split_by_timing)
-    dcfg = cfg if spread < MONO_LIKE_SPREAD else replace(cfg, seg=replace(cfg.seg, split_by_timing=False))
-    found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, dcfg)
+    found = detect_parts(images, depths, fw, bw, cap.K, c2w, clouds, detection_config(cfg, spread))
     found += find_small_parts(images, depths, fw, bw, cap.K, c2w, clouds, found, cfg)  # small handles (DESIGN.md)
     t_init = time.perf_counter()
 
@@ -152,6 +150,13 @@ def _analyse(cap: Capture, cfg: InitConfig, c2w: np.ndarray, progress: bool = Tr
     pre = {"depth_alignment": align, "depth_spread": spread, "slide_fit": slides, "edge_hinges": hinge_info,
            "frame0_support_dropped": n_labelled - len(kept)}
     return InitResult(motions, labels, timing, track_out, pre, np.asarray(c2w))
+
+
+def detection_config(cfg: InitConfig, spread: float) -> InitConfig:
+    """The config detect_parts runs with under depth whose cross-view spread is ``spread``
+    (depth_align.depth_spread): from depth_align.MONO_LIKE_SPREAD on (monocular-like) the
+    grouping does not cut groups by their tracks' timing (SegConfig.split_by_timing)."""
+    return cfg if spread < MONO_LIKE_SPREAD else replace(cfg, seg=replace(cfg.seg, split_by_timing=False))
 
 
 def _drop_unsupported(found: list, motions: list, labels: list, depths, K, c2w, cfg: SegConfig, label_all):

@@ -230,11 +230,12 @@ def test_liftchair_is_helical_rt(synth_capture):
 
 def test_parts_too_small_to_render_keep_the_init_motion():
     """keep_small_parts: a retained part under min_px frame-0 pixels (capture resolution) gets
-    the init's motion back, a larger one keeps the optimised motion; the ids are recorded."""
+    the init's motion back, a larger one keeps the optimised motion; the ids are recorded.
+    small_part_ids: the init's parts under min_px (strictly)."""
     from types import SimpleNamespace
 
     from video2sim.initialise import PartMotion
-    from video2sim.optimise.pipeline import keep_small_parts
+    from video2sim.optimise.pipeline import keep_small_parts, small_part_ids
 
     n = 5
     lab = np.zeros((40, 50), np.int32)
@@ -249,6 +250,7 @@ def test_parts_too_small_to_render_keep_the_init_motion():
     keep_small_parts(init, res, min_px=64 * 4)
     assert res.parts[0].point[0] == 10 and res.parts[1].point[0] == 3
     assert res.stats["init_motion"] == [2]
+    assert small_part_ids(init, 64 * 4) == {2, 3} and small_part_ids(init, 50) == {2}  # (the judge keeps their type)
 
 
 def test_analyze_passes_the_optimisation_options_through(monkeypatch, tmp_path):
@@ -339,3 +341,20 @@ def test_perturbed_axis_recovered_with_the_depth_loss_only(synth_capture):
     for k, pm in zip(res.kept, res.parts):
         assert axis_angle_deg(parts[k - 1].direction, gt[k]["axis_direction"]) == pytest.approx(10.0, abs=1e-6)
         assert axis_angle_deg(pm.direction, gt[k]["axis_direction"]) < (2.0 if k == 1 else 6.0), (k, pm.direction)
+
+
+def test_a_part_too_small_to_judge_keeps_its_init_type(synth_capture):
+    """A part in ``unjudged`` (pipeline.small_part_ids: a few dozen pixels at the render
+    resolution, faucet_sensor_s2's lever, whose motion explained 0.105 of its loss and was
+    pruned) keeps the init's type at iter_judge. The mis-segmented static box of the test
+    above, given as unjudged: the judgement itself still decides "not a motion part"
+    (recorded as "decided"), but the part is kept with the type it came with; the door and
+    drawer are judged as before."""
+    cap = load_transforms(synth_capture("cabinet", **TINY))
+    parts, labels, tracks, gt = gt_state(cap, 10.0, 0.02, seed=1, extra_static_box=(4, 4, 24, 20))
+    cfg = preset("fast", downscale=1, iterations=220, iter_judge=200, joint_init="zero", joint_param="increments")
+    res = optimise(load_frames(cap, labels, 1), parts, tracks, cfg, progress=False, unjudged=frozenset({3}))
+    ev = res.stats["judge"]
+    assert ev["3"]["decided"] is None and ev["3"]["unjudged"], ev["3"]
+    assert res.judged[3] == parts[2].motion_type and 3 in res.kept
+    assert (res.judged[1], res.judged[2]) == ("R", "T") and not ev["1"]["unjudged"]

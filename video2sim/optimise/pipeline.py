@@ -24,7 +24,8 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     frames = load_frames(cap, init_res.labels, cfg.downscale)
     slides = (getattr(init_res, "preprocess", None) or {}).get("slide_fit", {})
     held = frozenset(int(k) for k, v in slides.items() if v.get("taken")) if cfg.hold_fitted_slides else frozenset()
-    res = optimise(frames, init_res.parts, init_res.tracks, cfg, progress, held)
+    small = small_part_ids(init_res, cfg.min_part_render_px * cfg.downscale ** 2)
+    res = optimise(frames, init_res.parts, init_res.tracks, cfg, progress, held, small)
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
     keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
@@ -91,14 +92,25 @@ def rendered_labels(cap, init_res, res: OptimResult) -> list[np.ndarray]:
     return labels
 
 
+def small_part_ids(init_res, min_px: float) -> frozenset:
+    """Ids of the init's parts that cover fewer than min_px pixels of frame 0 at the capture's
+    resolution: a few dozen at the render resolution, too few for the losses to measure their
+    motion (keep_small_parts) or to judge whether they move (train._judge keeps their init
+    type). faucet_sensor_s2's lever, 89 px (22 at the fast preset's 128x96): its motion
+    explained 0.105 of its loss, under explain_min 0.2, and it was pruned; faucet_sensor_s0's,
+    113 px, explained 0.285."""
+    return frozenset(k for k in range(1, len(init_res.parts) + 1) if int((init_res.labels[0] == k).sum()) < min_px)
+
+
 def keep_small_parts(init_res, res: OptimResult, min_px: float) -> None:
     """Retained parts that cover fewer than min_px pixels of frame 0 at the capture's resolution
     take the init's motion back (in place; res.stats["init_motion"] = their new ids): at the
     render resolution they are a few dozen pixels, too few for the losses to measure (the
     faucet lever, 29 px at the fast preset: AE 2.9 -> 8.9 deg, IoU 0.51 -> 0.09)."""
     small = []
+    tiny = small_part_ids(init_res, min_px)
     for k, old in enumerate(res.kept, start=1):
-        if int((init_res.labels[0] == old).sum()) < min_px:
+        if old in tiny:
             res.parts[k - 1] = init_res.parts[old - 1]
             small.append(k)
     res.stats["init_motion"] = small

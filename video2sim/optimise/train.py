@@ -49,23 +49,26 @@ def _default_axis(frame0: Frame, centre: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def optimise(frames: list[Frame], parts: list[PartMotion], tracks: dict, cfg: OptimConfig,
-             progress: bool = True, hold_direction: frozenset = frozenset()) -> OptimResult:
+             progress: bool = True, hold_direction: frozenset = frozenset(),
+             unjudged: frozenset = frozenset()) -> OptimResult:
     """frames: N frames at the render resolution (labels = the segmentation, part k = parts[k-1]);
     tracks: {part id: {"X0": [M,3], "Xt": [M,N,3] NaN = invalid}} correspondences for L_motion;
     hold_direction: part ids whose axis direction is not optimised (a slide fitted to the
-    tracks' pixels under monocular depth, slide_fit.py: the losses here all see that depth)."""
+    tracks' pixels under monocular depth, slide_fit.py: the losses here all see that depth);
+    unjudged: part ids too small for the losses to judge (pipeline.small_part_ids): at
+    iter_judge they keep the init's type instead of being classified (and maybe pruned)."""
     t_start = time.perf_counter()
     threads = torch.get_num_threads()
     if cfg.device == "cpu":
         torch.set_num_threads(cfg.torch_threads)  # small tensor ops: threads only contend
     try:
-        return _optimise(frames, parts, tracks, cfg, progress, t_start, hold_direction)
+        return _optimise(frames, parts, tracks, cfg, progress, t_start, hold_direction, unjudged)
     finally:
         torch.set_num_threads(threads)
 
 
 def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: float,
-               hold_direction: frozenset = frozenset()) -> OptimResult:
+               hold_direction: frozenset = frozenset(), unjudged: frozenset = frozenset()) -> OptimResult:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     dev = torch.device(cfg.device)
@@ -132,7 +135,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     t_loop = time.perf_counter()
     for it in bar:
         if it == cfg.iter_judge:
-            judged = _judge(scene, motions, radius, cfg, data, stats, init_types)
+            judged = _judge(scene, motions, radius, cfg, data, stats, init_types, unjudged)
             for k, i in held_dir.items():  # a held slide judged a turn after all: its axis is free again
                 if judged.get(k) not in (None, "T"):
                     base_lr[i] = cfg.lr_direction
@@ -187,7 +190,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
                             parts=len(motions))
     t_end = time.perf_counter()
     if cfg.iterations <= cfg.iter_judge:
-        judged = _judge(scene, motions, radius, cfg, data, stats, init_types)
+        judged = _judge(scene, motions, radius, cfg, data, stats, init_types, unjudged)
     result_parts, kept = [], []
     new_part = torch.zeros_like(scene.part)
     for k, m in motions.items():
@@ -329,9 +332,10 @@ def explained(scene: GaussianScene, motions: dict, radius: dict, data: dict, cfg
 
 
 def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig, data: dict, stats: dict,
-           init_types: dict) -> dict:
+           init_types: dict, unjudged: frozenset = frozenset()) -> dict:
     """Classify every part (init_types {k: the init's motion type}); prune non-moving ones into
-    GS^0; T drops rotation, R translation."""
+    GS^0; T drops rotation, R translation. The parts in ``unjudged`` (too small to judge) take
+    their init type."""
     out = {}
     ev = explained(scene, motions, radius, data, cfg)
     stats["judge"] = {}
@@ -340,8 +344,12 @@ def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig, 
         phi, alpha = (v.detach().cpu().numpy() for v in m.joints())
         mt = decide(phi, alpha, radius[k], ev[k], cfg.phi_min, cfg.alpha_min_frac, cfg.explain_min,
                     init_types.get(k) if cfg.use_axis_init else None, cfg.explain_min_init)
-        stats["judge"][str(k)] = {"type": mt, "max_phi": float(np.abs(phi).max()), "max_alpha": float(np.abs(alpha).max()),
-                                  "radius": float(radius[k]), **{x: ev[k][x] for x in ("R", "T", "motion", "pixels")}}
+        stats["judge"][str(k)] = {"decided": mt}
+        if k in unjudged and init_types.get(k):
+            mt = init_types[k]  # a few dozen pixels at the render resolution: the losses cannot tell
+        stats["judge"][str(k)] |= {"type": mt, "unjudged": k in unjudged, "max_phi": float(np.abs(phi).max()),
+                                   "max_alpha": float(np.abs(alpha).max()), "radius": float(radius[k]),
+                                   **{x: ev[k][x] for x in ("R", "T", "motion", "pixels")}}
         out[k] = mt
         if mt is None:
             with torch.no_grad():

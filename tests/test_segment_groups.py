@@ -247,9 +247,10 @@ def test_a_seat_that_turns_then_rises_is_not_cut_by_its_timing():
     """A swivel seat (0.45 m across, 1.5 m away) turns 50 deg about a vertical axis in frames
     5-30, then rises 10 cm in frames 30-50: its rim's tracks reach half their largest
     displacement during the turn, some of those near the axis during the rise, 10+ frames
-    later. It is one body: either set's motion follows the other's tracks in every frame
-    (segment._break_away is false), and segment._split_by_timing must keep all its tracks
-    (with _break_away forced true it drops 37 of 400)."""
+    later. It is one body: it turns (segment._slides is false) and either set's motion
+    follows the other's tracks in every frame (segment._break_away is false; each test alone
+    keeps it whole), and segment._split_by_timing must keep all its tracks (with both forced
+    true it keeps 291 of 400)."""
     from video2sim.geometry import screw_transforms
     from video2sim.segment import _split_by_timing, _thresh
 

@@ -385,12 +385,36 @@ def _timings_apart(tr: Tracks, a: np.ndarray, b: np.ndarray, thr: np.ndarray, cf
     return bool(np.median(hb) - np.median(ha) >= cfg.split_min_frames and np.quantile(ha, 0.75) < np.quantile(hb, 0.25))
 
 
+def _slides(tr: Tracks, g: Group, cfg: SegConfig) -> bool:
+    """Does group g slide rather than turn: its transform turns by less than cfg.slide_max_deg
+    at the frame where its tracks are displaced most (median)? One frame, not every one: the
+    per-frame fit to a drawer front's thin strip of tracks turns by up to 14 deg about the
+    strip here and there (drawer_sensor_s2)."""
+    frames = [t for t in g.T if t]
+    if not frames:
+        return False
+    disp = np.linalg.norm(tr.xyz[g.tracks][:, frames] - tr.xyz[g.tracks, :1], axis=2)  # [G, F]
+    ok = np.isfinite(disp)
+    j = frames[int(np.argmax(np.where(ok.any(0), np.nanmedian(np.where(ok, disp, np.nan), axis=0), -1.0)))]
+    return _turn_deg(g.T[j]) < cfg.slide_max_deg
+
+
 def _break_away(tr: Tracks, a: Group, b: Group, thr: np.ndarray, factor: float = 3.0) -> bool:
     """Does each group's motion miss the other's tracks by factor x the fit threshold or more in
     some frames (95th percentile of _residual_q's residuals)? Two drawers that stand level for
     most of the video explain each other in 80 % of the frames, but not while one moves and
     the other stands; two pieces of one body follow each other's motion in every frame."""
     return _residual_q(tr, a.T, b.tracks, thr, 0.95) >= factor and _residual_q(tr, b.T, a.tracks, thr, 0.95) >= factor
+
+
+def _densest_window(half: np.ndarray, sel: np.ndarray, w: int, n: int) -> np.ndarray:
+    """Of the tracks sel [G] (bool) with half-way frames half [G], those in the window of w frames
+    that holds the most of them. -> [G] bool"""
+    if not sel.any():
+        return sel
+    count = np.convolve(np.bincount(half[sel], minlength=n), np.ones(w, int))  # [n + w - 1]: window ending at i
+    end = int(np.argmax(count))
+    return sel & (half > end - w) & (half <= end)
 
 
 def _split_by_timing(tr: Tracks, members: np.ndarray, thr: np.ndarray, cfg: SegConfig, seed: int = 0) -> np.ndarray:
@@ -400,11 +424,14 @@ def _split_by_timing(tr: Tracks, members: np.ndarray, thr: np.ndarray, cfg: SegC
     half their largest displacement (_half_way_frames) at some frame; the window of cfg.split_min_frames
     frames that holds most of them is the main timing. The tracks before it, or those after
     it (the larger set first, at least cfg.min_group_tracks), are cut off if they move at
-    other times (_timings_apart) and their motion and the main set's miss each other's tracks
-    in some frames (_break_away); then again, until nothing is cut. A lift chair's seat that
-    turns and then rises is one body: its centre's tracks (mostly rising) and its rim's
-    (mostly turning) differ in timing, but each set's motion follows the other's tracks. The
-    tracks cut off stay for the next groups. Its own random generator (``seed``): where
+    other times (_timings_apart), both sets slide (_slides) and their motions miss each
+    other's tracks in some frames (_break_away); then again, until nothing is cut. Turning
+    parts are left alone: a black fridge door's tracks slide over it and reach their half-way
+    frames at scattered times (fridge_sensor_s2's door_r and door_sensor_s2's door were cut,
+    and an init axis moved by a few tenths of a degree), and a lift chair's seat that turns
+    and then rises is one body whose centre's tracks (mostly rising) and rim's (mostly
+    turning) differ in timing, each set's motion following the other's tracks. The tracks
+    cut off stay for the next groups. Its own random generator (``seed``): where
     nothing is cut, the grouping draws the same hypotheses as without this test."""
     rng = np.random.default_rng(seed)
     w = int(np.ceil(cfg.split_min_frames))
@@ -413,16 +440,18 @@ def _split_by_timing(tr: Tracks, members: np.ndarray, thr: np.ndarray, cfg: SegC
         if len(big) < 2 * cfg.min_group_tracks:
             return members
         half = _half_way_frames(tr, big)
-        count = np.convolve(np.bincount(half, minlength=tr.xyz.shape[1]), np.ones(w, int))  # window ending at i
-        end = int(np.argmax(count))
-        main = big[(half > end - w) & (half <= end)]
-        sides = sorted((big[half <= end - w], big[half > end]), key=len, reverse=True)
+        main_of = lambda sel: sel & _densest_window(half, sel, w, tr.xyz.shape[1])  # noqa: E731
+        main = big[main_of(np.ones(len(big), bool))]
+        in_main = np.isin(big, main)
+        early, late = (half < half[in_main].min()), (half > half[in_main].max())
+        # each side's own main timing: a side may hold two more drawers, whose joint motion turns
+        sides = sorted((big[main_of(early)], big[main_of(late)]), key=len, reverse=True)
         for side in sides:
             if len(side) < cfg.min_group_tracks or not _timings_apart(tr, main, side, thr, cfg):
                 continue
             gm = Group(main, _per_frame_transforms(tr, main, thr, rng))
             gs = Group(side, _per_frame_transforms(tr, side, thr, rng))
-            if not _break_away(tr, gm, gs, thr):
+            if not (_slides(tr, gm, cfg) and _slides(tr, gs, cfg) and _break_away(tr, gm, gs, thr)):
                 continue
             # the barely moving members go with the set whose motion they follow
             rest = np.setdiff1d(members, big)
@@ -487,8 +516,8 @@ def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng, epi: np.
     """One part split by RANSAC (noisy tracks on dark, low-texture or thin surfaces) comes
     out as several groups; fold a group into a larger one when either group's motion explains
     the other's tracks (more loosely when the two touch), unless the two move at different
-    times and each motion misses the other's tracks in some frames (_timings_apart,
-    _break_away: stacked drawers that stand level for most of the video); the union's motion
+    times, both slide and each motion misses the other's tracks in some frames (_timings_apart,
+    _slides, _break_away: stacked drawers that stand level for most of the video); the union's motion
     is refitted to all its tracks. When it was the smaller group's motion that explained the larger's (and is
     known over most of its frames), that motion is kept in ``alt_T``: the larger piece's tracks
     may have slipped, and the refit keeps their bias (initialise.detect_parts picks the motion
@@ -508,7 +537,8 @@ def merge_groups(tr: Tracks, groups: list[Group], thr: np.ndarray, rng, epi: np.
             return False
         if cfg is None or not cfg.split_by_timing:
             return True
-        return not (_timings_apart(tr, a.tracks, b.tracks, thr, cfg) and _break_away(tr, a, b, thr))
+        return not (_slides(tr, a, cfg) and _slides(tr, b, cfg) and _timings_apart(tr, a.tracks, b.tracks, thr, cfg)
+                    and _break_away(tr, a, b, thr))
 
     changed = True
     while changed:

@@ -66,3 +66,36 @@ def test_translation_axis_and_type_rule():
     assert motion_type(1.0, 0.0, r) == "R"
     assert motion_type(1.0, 0.1, r) == "RT"
     assert motion_type(0.1, 0.01, r) is None  # below phi_min = 0.05 pi and alpha_min = 0.1 r
+
+
+def test_a_turn_is_not_taken_for_a_slide_on_a_weak_pair_consensus():
+    """init_part decides slide vs turn (theta_min) by a pair registration at the frame of largest
+    motion. cupboard_sensor_s3_slow's door_3: only 77 of its 273 tracks there agreed on a
+    9.8 deg turn while the group's own transform turned 40.4 deg, and the door came out T.
+    Here a door turns 40 deg about a vertical hinge; at that frame 30 % of its tracks follow
+    it, 36 % have slid rigidly along the door (a coherent wrong consensus, larger), the rest
+    are scattered. With the group's per-frame transforms (exact), the part must come out R
+    about the hinge (AxisConfig.pair_min_share: the weak consensus is overruled); trusting
+    the pair alone it comes out T."""
+    from dataclasses import replace
+
+    from video2sim.geometry import screw_transforms
+    from video2sim.initialise import AxisConfig, init_part
+    from video2sim.tracks import Tracks
+
+    rng = np.random.default_rng(0)
+    n, g = 30, 300
+    P = np.column_stack([rng.uniform(0.05, 0.5, g), np.full(g, 1.5), rng.uniform(0.0, 0.8, g)])  # door plane
+    phi = np.radians(40.0) * np.linspace(0, 1, n)
+    M = screw_transforms([0.0, 0.0, 1.0], [0.0, 1.5, 0.0], phi, np.zeros(n))  # [N, 4, 4]
+    xyz = np.einsum("tij,pj->pti", M[:, :3, :3], P) + M[None, :, :3, 3]  # [G, N, 3]
+    j = n - 1
+    slid = rng.permutation(g)
+    xyz[slid[:108], j] = P[slid[:108]] + np.array([0.0, -0.1, 0.0])  # slid: a plain translation
+    xyz[slid[108:210], j] += rng.normal(0, 0.15, (102, 3))  # scattered
+    tr = Tracks(np.zeros((g, n, 2)), xyz, np.zeros(g, int))
+    T = {t: M[t] for t in range(n)}
+    z0 = np.full(g, 1.5)
+    pm = init_part(tr, np.arange(g), T, z0, AxisConfig())
+    assert pm.motion_type == "R" and axis_angle_deg(pm.direction, [0, 0, 1]) < 1.0
+    assert init_part(tr, np.arange(g), T, z0, replace(AxisConfig(), pair_min_share=0.0)).motion_type == "T"

@@ -26,6 +26,13 @@ from video2sim.tracks import Tracks
 @dataclass
 class AxisConfig:
     theta_min_deg: float = 10.0  # paper Sec. 5.4
+    pair_min_share: float = 0.5  # the pair registration that decides slide vs turn (theta_min) at the frame of
+    # largest motion is trusted alone if this share of the tracks agrees with it; otherwise the larger of its turn
+    # and that of the group's own transform there (segment._per_frame_transforms, fitted to all its tracks) counts.
+    # cupboard_sensor_s3_slow's door_3 (333 tracks, 40 deg open at its last tracked frame): the pair's consensus,
+    # 77 of 273 tracks, turned 9.8 deg, the group's 40.4, and the door came out T (AE 86 deg). Of ~250 init
+    # calls on 16 bench scenes this changes that one and a 15-track piece of liftchair_mono_s2 (shares 0.21-0.50
+    # are common on turning parts: the 1 cm + 1 % threshold is tight for a 40-70 deg turn)
     phi_min: float = 0.05 * np.pi  # motion-type rule (paper Sec. 5.4)
     alpha_min_frac: float = 0.1  # x radius of the part's enclosing sphere
     max_fit_tracks: int = 250
@@ -142,9 +149,11 @@ def init_part(tr: Tracks, idx: np.ndarray, T: dict, z0: np.ndarray, cfg: AxisCon
     mag = {t: float(np.median(np.linalg.norm(apply(Tt, X0) - X0, axis=1))) for t, Tt in T.items() if t}
     j = max(mag, key=mag.get)
     m = np.isfinite(tr.xyz[idx, j, 0])
-    Tj, _ = ransac_rigid(X0[m], tr.xyz[idx[m], j], 0.01 + 0.01 * z0[idx[m]], iters=300, rng=rng)
-    sc = screw_from_transform(Tj, c)
-    kind = "T" if np.degrees(abs(sc.angle)) < cfg.theta_min_deg else "RT"
+    Tj, inl = ransac_rigid(X0[m], tr.xyz[idx[m], j], 0.01 + 0.01 * z0[idx[m]], iters=300, rng=rng)
+    turn = np.degrees(abs(screw_from_transform(Tj, c).angle))
+    if inl.sum() < cfg.pair_min_share * m.sum():  # a weak consensus: the group's own transform there has a say
+        turn = max(turn, np.degrees(abs(screw_from_transform(T[j], c).angle)))
+    kind = "T" if turn < cfg.theta_min_deg else "RT"
     # one axis for every tracked frame (closed form), then the paper's type rule
     d, q, phi_d, alpha_d = fit_axis_to_transforms(T, c, kind)
     mt = motion_type(max(abs(v) for v in phi_d.values()), max(abs(v) for v in alpha_d.values()), radius,

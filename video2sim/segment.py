@@ -41,8 +41,8 @@ class SegConfig:
     hyp_check_frames: int = 10  # frames a RANSAC hypothesis' inliers must also follow it in (0: only its own frame)
     split_min_frames: float = 4.0  # tracks whose clearly moving members reach half their largest displacement this
     # many frames apart (medians, quartiles not interleaved: segment._timings_apart) move at different times: a
-    # RANSAC group of them is cut in two if each half's motion misses the other's tracks in some frames
-    # (_break_away, _split_by_timing), and two groups of them that do so are not merged (merge_groups).
+    # RANSAC group of them is cut in two if both halves slide and each half's motion misses the other's tracks in
+    # some frames (_slides, _break_away, _split_by_timing), and two such groups are not merged (merge_groups).
     # drawer_sensor_s2 (held-out seed): drawers stacked one above the other, opening in frames 36-48 and 45-57 by 18
     # and 16 cm, were one group (a turn about a line under them fits the upper one's lead within the fit threshold,
     # 3 cm at 1.5 m, until frame 46; half-way frames 41 and 49), and so were two others
@@ -332,8 +332,10 @@ def group_rigid(tr: Tracks, cand: np.ndarray, z0: np.ndarray, cfg: SegConfig, se
             members = left[(med < thr[left]) & (follows >= 2) & (broken <= max(cfg.max_broken_frames, 0.05 * len(T)))]
             if len(members) < cfg.min_group_tracks:
                 break
-        if cfg.split_by_timing and len(members) >= cfg.min_group_tracks:  # the refit may have taken in a drawer that moves at another time
-            members = _split_by_timing(tr, members, thr, cfg)  # (its turn, fitted to both, lifts the broken test)
+        # the refit may have taken in a drawer that moves at another time (its turn, fitted to both, lifts the
+        # broken test)
+        if cfg.split_by_timing and len(members) >= cfg.min_group_tracks:
+            members = _split_by_timing(tr, members, thr, cfg)
         if len(members) < cfg.min_group_tracks:
             left = np.setdiff1d(left, best_inl)
             continue
@@ -421,8 +423,8 @@ def _split_by_timing(tr: Tracks, members: np.ndarray, thr: np.ndarray, cfg: SegC
     """members [G] of a rigid hypothesis -> those that move with its main timing (parts that
     slide the same way, one after the other, fit one motion on the frames where both stand
     still or both stand open), or all of them. The clearly moving tracks (_clear_movers) reach
-    half their largest displacement (_half_way_frames) at some frame; the window of cfg.split_min_frames
-    frames that holds most of them is the main timing. The tracks before it, or those after
+    half their largest displacement (_half_way_frames) at some frame; the window of
+    cfg.split_min_frames frames that holds most of them is the main timing. The tracks before it, or those after
     it (the larger set first, at least cfg.min_group_tracks), are cut off if they move at
     other times (_timings_apart), both sets slide (_slides) and their motions miss each
     other's tracks in some frames (_break_away); then again, until nothing is cut. Turning
@@ -440,12 +442,12 @@ def _split_by_timing(tr: Tracks, members: np.ndarray, thr: np.ndarray, cfg: SegC
         if len(big) < 2 * cfg.min_group_tracks:
             return members
         half = _half_way_frames(tr, big)
-        main_of = lambda sel: sel & _densest_window(half, sel, w, tr.xyz.shape[1])  # noqa: E731
-        main = big[main_of(np.ones(len(big), bool))]
-        in_main = np.isin(big, main)
+        in_main = _densest_window(half, np.ones(len(big), bool), w, tr.xyz.shape[1])
+        main = big[in_main]
         early, late = (half < half[in_main].min()), (half > half[in_main].max())
         # each side's own main timing: a side may hold two more drawers, whose joint motion turns
-        sides = sorted((big[main_of(early)], big[main_of(late)]), key=len, reverse=True)
+        sides = sorted((big[_densest_window(half, side, w, tr.xyz.shape[1])] for side in (early, late)), key=len,
+                       reverse=True)
         for side in sides:
             if len(side) < cfg.min_group_tracks or not _timings_apart(tr, main, side, thr, cfg):
                 continue

@@ -344,12 +344,12 @@ def _judge(scene: GaussianScene, motions: dict, radius: dict, cfg: OptimConfig, 
         phi, alpha = (v.detach().cpu().numpy() for v in m.joints())
         mt = decide(phi, alpha, radius[k], ev[k], cfg.phi_min, cfg.alpha_min_frac, cfg.explain_min,
                     init_types.get(k) if cfg.use_axis_init else None, cfg.explain_min_init)
-        stats["judge"][str(k)] = {"decided": mt}
+        decided = mt
         if k in unjudged and init_types.get(k):
             mt = init_types[k]  # a few dozen pixels at the render resolution: the losses cannot tell
-        stats["judge"][str(k)] |= {"type": mt, "unjudged": k in unjudged, "max_phi": float(np.abs(phi).max()),
-                                   "max_alpha": float(np.abs(alpha).max()), "radius": float(radius[k]),
-                                   **{x: ev[k][x] for x in ("R", "T", "motion", "pixels")}}
+        stats["judge"][str(k)] = {"type": mt, "decided": decided, "unjudged": k in unjudged,
+                                  "max_phi": float(np.abs(phi).max()), "max_alpha": float(np.abs(alpha).max()),
+                                  "radius": float(radius[k]), **{x: ev[k][x] for x in ("R", "T", "motion", "pixels")}}
         out[k] = mt
         if mt is None:
             with torch.no_grad():

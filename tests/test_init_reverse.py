@@ -59,6 +59,23 @@ def test_swivel_rise_seen_only_by_the_reversed_pass(synth_capture, tmp_path):
     assert max(part["translation"]) >= 0.06  # true rise ~0.09 m
 
 
+def test_swivel_rise_after_the_forward_tracks_die_is_judged_at_both_ends(synth_capture, tmp_path):
+    """Swivel chair, 60 frames 256x192, sensor depth, seed 2 (the held-out suite's scene): the
+    seat turns 126 deg in frames 3-30 and rises 8.8 cm in frames 30-55; the forward tracks die
+    by frame 18. Depth at the forward tracks' frame-0 points hardly sees the rise (those points
+    face away by then: the true motion scored 0.333 there, without its rise 0.324, the forward
+    turn alone 0.340), so the joined RT motion was vetoed and the seat typed R. Scored at the
+    reversed tracks' last-frame points too (RT 0.665, the turn alone -0.513), it is RT."""
+    cap = synth_capture("swivel", depth="sensor", seed=2)
+    proc = subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(cap), "--out", str(tmp_path / "p"),
+                           "--init-only", "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    m = summarize([evaluate_scene(tmp_path / "p", cap)])["Mean"]
+    assert m["TA"] == 1.0, m
+    seat = max(json.loads((tmp_path / "p" / "analysis.json").read_text())["parts"], key=lambda p: p["mask_pixels_frame0"])
+    assert abs(max(seat["translation"], key=abs)) >= 0.06  # true rise 0.088 m
+
+
 def test_forward_chance_counts_forward_seeds_in_the_frame0_footprint():
     """initialise._forward_chance: forward seed pixels inside a reversed-pass part's frame-0
     footprint (its points projected, closed by 2 px) per reversed track. A 10 x 10 px patch at

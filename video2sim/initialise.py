@@ -45,9 +45,12 @@ class AxisConfig:
     # the part's frame-0 footprint per track the reversed pass has on it. laptop_sensor_s2's lid, dark and seen at a
     # grazing angle at frame 0, got 91 forward seeds there (33 on the lid itself) against 496 reversed tracks, at an
     # area ratio of 0.501: it was dropped and the analysis found no part at all
-    # depth-score gain (per point and frame) a part found by both passes needs to take the joined motion; a veto more
-    # than a test: the 30-frame swivel's tracked 9 cm rise scores 0.002 below the turn alone (the turn refined with its
-    # joint values against depth), the 60-frame one 0.026 above; a door's reversed copy loses 0.04 and 0.18
+    # depth-score gain (per point and frame, the mean of the scores at the forward tracks' frame-0 points and at the
+    # reversed tracks' last-frame points) a part found by both passes needs to take the joined motion; a veto more
+    # than a test. Detections of 36 bench scenes (standard and held-out, but the two uncached extras), 7 joinable:
+    # the sensor swivels' seats gain 0.45 (seed 0) and 0.58 (seed 2: at frame 0 alone it lost 0.024 and stayed R);
+    # the sensor door's reversed copies lose 0.02 and 0.31; the sensor lift chair's RT seat loses 0.10 (stays RT);
+    # fridge_mono_s1 gains 0.16 (RT, as at frame 0 alone); fridge_mono_s2's T door gains 0.53 (RT; same final result)
     join_min_gain: float = -0.01
     refine_joints: bool = True  # R / RT: refine the axis and the joint values together against depth (icp.refine_screw_joints)
     # with depth, a part the tracks leave ambiguous (the RT fit passes the paper's rule, the simpler types' residuals
@@ -496,20 +499,31 @@ def _join_passes(g: Found, f: Found, n: int, cfg: AxisConfig, clouds, K, c2w) ->
         return g
     pm = _complete_motion(mt, d, q, phi_d, alpha_d, X0, g.motion.radius, n, cfg, clouds, K, c2w,
                           np.random.default_rng(0))
-    joined, alone = _depth_scores_at(g.X0, [pm, g.motion], clouds, K, c2w)
+    # scored at both ends: the forward tracks' points at frame 0 and the reversed ones' at the last
+    # frame. The frame-0 points alone hardly see what happens after they turn away: swivel_sensor_s2's
+    # true motion scored 0.333 there against 0.324 with its 8.8 cm rise left out (the forward turn
+    # alone 0.340); at the last frame 0.741 against -0.453
+    fw = _depth_scores_at(g.X0, [pm, g.motion], clouds, K, c2w)
+    last = _depth_scores_at(f.Xt[:, n - 1], [pm, g.motion], clouds, K, c2w, ref=n - 1)
+    joined, alone = ((a_ + b_) / 2.0 for a_, b_ in zip(fw, last))
     if joined <= alone + cfg.join_min_gain:
         return g  # the chained transforms carry the reversed tracks' slips (a door's): depth has the last word
     return Found(pm, g.ref, g.uv_ref, g.X0, g.Xt, T0)
 
 
-def _depth_scores_at(X0: np.ndarray, motions: list, clouds, K, c2w, max_pts: int = 1000) -> list[float]:
-    """_depth_score of each motion at a part's frame-0 points X0 [G, 3] (NaN rows skipped; at
-    most max_pts, a fixed random subset, and their normals, drawn once for all the motions)."""
+def _depth_scores_at(X0: np.ndarray, motions: list, clouds, K, c2w, max_pts: int = 1000, ref: int = 0) -> list[float]:
+    """_depth_score of each motion at a part's points X0 [G, 3] at frame ``ref`` (frame 0 by
+    default; NaN rows skipped; at most max_pts, a fixed random subset, and their normals,
+    drawn once for all the motions), each motion taken relative to frame ref."""
     src = X0[np.isfinite(X0).all(1)]
     if len(src) > max_pts:
         src = src[np.random.default_rng(0).choice(len(src), max_pts, replace=False)]
-    src_n = _normals_at(clouds[0], K, c2w[0], src)
-    return [_depth_score(src, src_n, m.transforms(), clouds, K, c2w) for m in motions]
+    src_n = _normals_at(clouds[ref], K, c2w[ref], src)
+    out = []
+    for m in motions:
+        M = m.transforms()  # [N, 4, 4] from frame 0
+        out.append(_depth_score(src, src_n, M @ np.linalg.inv(M[ref]) if ref else M, clouds, K, c2w, ref=ref))
+    return out
 
 
 def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> int:

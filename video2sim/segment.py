@@ -578,15 +578,6 @@ def _sample_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return out
 
 
-def _in_view(X: np.ndarray, K: np.ndarray, c2w: np.ndarray, shape: tuple) -> np.ndarray:
-    """[P] bool: the world points X [P, 3] lie in front of the camera c2w [4, 4] and project
-    inside its image of ``shape`` (H, W)."""
-    from video2sim.geometry import project
-
-    uv, z = project(X, K, c2w)
-    return (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < shape[0])
-
-
 def texture_image(image: np.ndarray, box: int = 7) -> np.ndarray:
     """Grey level minus its local mean [H, W] float32: surface texture without the smooth shading
     that changes as a part turns towards or away from the light."""
@@ -617,12 +608,6 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
     hyps = [np.broadcast_to(np.eye(4), (n, 4, 4))] + list(motions)
     score = np.zeros((len(hyps), len(X)))
     static_through = np.zeros(len(X))
-    # a depth agreement in a frame that does not see where the point stays if static is no
-    # evidence against static: it counts for no hypothesis (free space still counts against one).
-    # fridge_mono_s1: as the camera panned, the floor in front of the left door left the view,
-    # while the door's turn, which keeps floor points on the floor, carried them into view to
-    # agree with the floor there: 1116 floor pixels took the door's label
-    in_view = {s: _in_view(X, K, c2w[s], d.shape) for s in frames}  # [P] bool per frame
     for h, M in enumerate(hyps):
         Minv = np.linalg.inv(M[t])
         for s in frames:
@@ -631,7 +616,7 @@ def hypothesis_labels(t: int, depths: list[np.ndarray], K: np.ndarray, c2w: np.n
             ds = _sample_depth(depths[s], uv)
             tol = cfg.depth_abs + cfg.depth_rel * z
             seen = np.isfinite(ds) & (z > 0)
-            agree = (seen & in_view[s] & (np.abs(ds - z) < tol)).astype(np.float64)
+            agree = (seen & (np.abs(ds - z) < tol)).astype(np.float64)
             if tex_t is not None:  # a surface sliding in its own plane agrees in depth: its texture must follow
                 dt = np.nan_to_num(_sample_depth(textures[s], uv) - tex_t, nan=0.0)
                 agree *= 0.5 + 0.5 * np.exp(-((dt / cfg.texture_tol) ** 2))

@@ -514,16 +514,13 @@ def _join_passes(g: Found, f: Found, n: int, cfg: AxisConfig, clouds, K, c2w) ->
 def _depth_scores_at(X0: np.ndarray, motions: list, clouds, K, c2w, max_pts: int = 1000, ref: int = 0) -> list[float]:
     """_depth_score of each motion at a part's points X0 [G, 3] at frame ``ref`` (frame 0 by
     default; NaN rows skipped; at most max_pts, a fixed random subset, and their normals,
-    drawn once for all the motions), each motion taken relative to frame ref."""
+    drawn once for all the motions), each motion counted from frame ref (PartMotion.relative_to)."""
     src = X0[np.isfinite(X0).all(1)]
     if len(src) > max_pts:
         src = src[np.random.default_rng(0).choice(len(src), max_pts, replace=False)]
     src_n = _normals_at(clouds[ref], K, c2w[ref], src)
-    out = []
-    for m in motions:
-        M = m.transforms()  # [N, 4, 4] from frame 0
-        out.append(_depth_score(src, src_n, M @ np.linalg.inv(M[ref]) if ref else M, clouds, K, c2w, ref=ref))
-    return out
+    return [_depth_score(src, src_n, (m.relative_to(ref) if ref else m).transforms(), clouds, K, c2w, ref=ref)
+            for m in motions]
 
 
 def _best_by_depth(motions: list, X0: np.ndarray, clouds, K, c2w, max_pts: int = 1000) -> int:

@@ -161,6 +161,14 @@ class OptimConfig:
     # slider behind the panel it slides over: IoU 0.97 -> 0.87). Sensor bench at 100: AE 0.262 -> 0.298 deg (the
     # drawers' shared slide 0.13 -> 0.21), PE 0.067 -> 0.072 cm: there the polish fits the axes to the depth already
     polish_axes_mono: bool = False
+    # a second start along each hinge's face edge under monocular-like depth, kept per part where a short
+    # optimisation from it renders the part better (optimise/starts.py; not in the paper)
+    screen_starts: bool = False  # for_depth sets screen_starts_mono under monocular-like depth
+    screen_starts_mono: bool = True
+    start_iterations: int = 300  # each start's short optimisation (fast preset: 0.3 of the full run)
+    start_min_deg: float = 3.0  # an edge direction this close to the axis is not tried
+    start_max_deg: float = 25.0  # ... nor one this far (no edge of the face is the hinge)
+    start_min_gain: float = 0.02  # relative drop of the part's rendering error the edge start must bring
     polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
     polish_min_gain: float = 0.0
     snap_labels: bool = True  # the rendered label maps' borders re-cut along the image's edges (boundaries.py), as
@@ -182,7 +190,7 @@ def for_depth(cfg: OptimConfig, spread: float | None) -> OptimConfig:
     if spread is None or spread < cfg.mono_spread:
         return cfg
     return replace(cfg, lr_point=cfg.lr_point if cfg.lr_point_mono is None else cfg.lr_point_mono,
-                   polish_axes=cfg.polish_axes and cfg.polish_axes_mono,
+                   polish_axes=cfg.polish_axes and cfg.polish_axes_mono, screen_starts=cfg.screen_starts_mono,
                    lambda_depth=cfg.lambda_depth if cfg.lambda_depth_mono is None else cfg.lambda_depth_mono)
 
 
@@ -191,7 +199,7 @@ def preset(name: str, **overrides) -> OptimConfig:
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
         cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False, lr_point_mono=None,
-                          lambda_depth_mono=None)
+                          lambda_depth_mono=None, screen_starts_mono=False)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

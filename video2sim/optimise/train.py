@@ -50,25 +50,28 @@ def _default_axis(frame0: Frame, centre: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def optimise(frames: list[Frame], parts: list[PartMotion], tracks: dict, cfg: OptimConfig,
              progress: bool = True, hold_direction: frozenset = frozenset(),
-             unjudged: frozenset = frozenset()) -> OptimResult:
+             unjudged: frozenset = frozenset(), judge: bool = True) -> OptimResult:
     """frames: N frames at the render resolution (labels = the segmentation, part k = parts[k-1]);
     tracks: {part id: {"X0": [M,3], "Xt": [M,N,3] NaN = invalid}} correspondences for L_motion;
     hold_direction: part ids whose axis direction is not optimised (a slide fitted to the
     tracks' pixels under monocular depth, slide_fit.py: the losses here all see that depth);
     unjudged: part ids too small for the losses to judge (pipeline.small_part_ids): at
-    iter_judge they keep the init's type instead of being classified (and maybe pruned)."""
+    iter_judge they keep the init's type instead of being classified (and maybe pruned);
+    ``judge`` False: no part is classified or pruned, each keeps its init type (a short run
+    that screens starts, starts.py)."""
     t_start = time.perf_counter()
     threads = torch.get_num_threads()
     if cfg.device == "cpu":
         torch.set_num_threads(cfg.torch_threads)  # small tensor ops: threads only contend
     try:
-        return _optimise(frames, parts, tracks, cfg, progress, t_start, hold_direction, unjudged)
+        return _optimise(frames, parts, tracks, cfg, progress, t_start, hold_direction, unjudged, judge)
     finally:
         torch.set_num_threads(threads)
 
 
 def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: float,
-               hold_direction: frozenset = frozenset(), unjudged: frozenset = frozenset()) -> OptimResult:
+               hold_direction: frozenset = frozenset(), unjudged: frozenset = frozenset(),
+               judge: bool = True) -> OptimResult:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     dev = torch.device(cfg.device)
@@ -134,7 +137,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
     bar = tqdm(range(cfg.iterations), desc="optimise", disable=not progress, dynamic_ncols=True)
     t_loop = time.perf_counter()
     for it in bar:
-        if it == cfg.iter_judge:
+        if judge and it == cfg.iter_judge:
             judged = _judge(scene, motions, radius, cfg, data, stats, init_types, unjudged)
             for k, i in held_dir.items():  # a held slide judged a turn after all: its axis is free again
                 if judged.get(k) not in (None, "T"):
@@ -189,7 +192,9 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
             bar.set_postfix(rend=f"{rec['rend']:.4f}", normal=f"{rec['normal']:.3f}", motion=f"{rec['motion']:.4f}",
                             parts=len(motions))
     t_end = time.perf_counter()
-    if cfg.iterations <= cfg.iter_judge:
+    if not judge:
+        judged = {k: init_types[k] for k in motions}
+    elif cfg.iterations <= cfg.iter_judge:
         judged = _judge(scene, motions, radius, cfg, data, stats, init_types, unjudged)
     result_parts, kept = [], []
     new_part = torch.zeros_like(scene.part)

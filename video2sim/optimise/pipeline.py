@@ -18,15 +18,16 @@ from video2sim.optimise.train import OptimResult, optimise
 
 
 def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> OptimResult:
-    """Refine an InitResult (parts, labels = segmentation, tracks) on a Capture; then the
-    frames where a hinged part shows only its other side (optimise/turned.py), and the
-    turning parts' axis positions against depth (optimise/polish.py)."""
+    """Refine an InitResult (parts, labels = segmentation, tracks) on a Capture (with
+    cfg.screen_starts, a hinge may start along its face's edge instead: optimise/starts.py);
+    then the frames where a hinged part shows only its other side (optimise/turned.py), and
+    the turning parts' axis positions against depth (optimise/polish.py)."""
     frames = load_frames(cap, init_res.labels, cfg.downscale)
     slides = (getattr(init_res, "preprocess", None) or {}).get("slide_fit", {})
     held = frozenset(int(k) for k, v in slides.items() if v.get("taken")) if cfg.hold_fitted_slides else frozenset()
     small = small_part_ids(init_res, cfg.min_part_render_px * cfg.downscale ** 2)
     parts, starts = init_res.parts, {}
-    if cfg.screen_starts:  # monocular-like depth: a hinge may start along its face's edge instead (starts.py)
+    if cfg.screen_starts and cfg.use_axis_init:  # monocular-like depth: a hinge may start along its edge
         from video2sim.optimise.starts import screen_starts
 
         t0 = time.perf_counter()
@@ -34,7 +35,7 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
         starts_s = time.perf_counter() - t0
     res = optimise(frames, parts, init_res.tracks, cfg, progress, held, small)
     res.stats["starts"] = starts
-    if cfg.screen_starts:
+    if starts:
         res.timing["starts_s"] = starts_s
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)

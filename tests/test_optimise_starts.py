@@ -65,3 +65,19 @@ def test_monocular_like_depth_screens_starts_the_paper_preset_does_not():
     fast = preset("fast")
     assert not fast.screen_starts and for_depth(fast, 0.05).screen_starts and not for_depth(fast, 0.001).screen_starts
     assert not for_depth(preset("paper"), 0.05).screen_starts
+
+
+def test_rendered_frames_keep_the_input_part_ids(synth_capture):
+    """The labels a short run renders (the edges' source) are in the input's part ids: the door,
+    id 1, renders over its true mask at IoU >= 0.9 in every frame, and where the init labels
+    are shifted ids (the door as 2, nothing as 1), the door comes back as 2."""
+    from video2sim.optimise.train import optimise
+
+    frames, parts, tracks, _ = _door(synth_capture, 0.0)
+    cfg = preset("fast", downscale=1, iterations=60)
+    res = optimise(frames, parts, tracks, cfg, False, judge=False)
+    for f, r in zip(frames, S.rendered_frames(res, frames)):
+        a, b = f.labels == 1, r.labels == 1
+        assert (a & b).sum() / (a | b).sum() >= 0.9
+    res.kept = [2]
+    assert set(np.unique(S.rendered_frames(res, frames)[0].labels)) == {0, 2}

@@ -35,7 +35,7 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
         starts_s = time.perf_counter() - t0
     res = optimise(frames, parts, init_res.tracks, cfg, progress, held, small)
     res.stats["starts"] = starts
-    if starts:
+    if cfg.screen_starts and cfg.use_axis_init:
         res.timing["starts_s"] = starts_s
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)

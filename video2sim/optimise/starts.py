@@ -8,13 +8,15 @@ The optimisation refines an axis within the basin of its start only: started 18.
 true direction it ended 1.3 deg off at 0.00733: a lower loss the optimiser never reached
 (4x the direction's learning rate: 14.8 deg). Doors and lids turn about an edge of their
 face, and the face's principal directions, from the depth points of its largest label, are a
-start that does not share the tracks' error: on that lid 5.0 deg off, on laptop_mono_s1's
-1.8 (init 3.2), door_mono_s1's 1.2 (2.3), fridge_mono_s2's left door 2.0 (10.5); on a door
-already within 1-2 deg the edge is no better (cupboard_mono_s1: 0.9-3.8 vs 0.1-2.5), which
-the screening must tell. Both starts are optimised for ``cfg.start_iterations`` with every
-part at once (the parts' pixels barely overlap), the parts' rendering errors measured inside
-their init labels (dilated) over every frame, and an edge start is kept where it lowers its
-part's error by ``cfg.start_min_gain``."""
+start that does not share the tracks' error (from the final labels: on that lid 5.0 deg off,
+on laptop_mono_s1's 1.8 (init 3.2), door_mono_s1's 1.2 (2.3), fridge_mono_s2's left door 2.0
+(10.5); on a door already within 1-2 deg the edge is no better, cupboard_mono_s1: 0.9-3.8 vs
+0.1-2.5, which the screening must tell). The face is taken from the labels that a short
+optimisation from the init renders: the init's own labels of that fridge door are no face
+(its principal directions 36 and 71 deg off its axis). Both starts are optimised for
+``cfg.start_iterations`` with every part at once (the parts' pixels barely overlap), the
+parts' rendering errors measured inside their init labels (dilated) over every frame, and an
+edge start is kept where it lowers its part's error by ``cfg.start_min_gain``."""
 
 from __future__ import annotations
 
@@ -23,10 +25,12 @@ from dataclasses import replace
 import numpy as np
 
 
-def edge_directions(frames: list, parts: list, max_deg: float, min_deg: float, min_points: int = 50) -> dict:
+def edge_directions(frames: list, parts: list, max_deg: float, min_deg: float, min_points: int = 50,
+                    fallback: list | None = None) -> dict:
     """{part id: unit direction [3]} for each R part whose face, the depth points of its largest
     label among ``frames`` (render resolution), has a principal direction between ``min_deg``
-    and ``max_deg`` of its axis (the one nearest the axis: the hinge's edge)."""
+    and ``max_deg`` of its axis (the one nearest the axis: the hinge's edge). A part with fewer
+    than ``min_points`` such points takes its face from the frames ``fallback`` instead."""
     from video2sim.geometry import backproject
     from video2sim.metrics import axis_angle_deg
 
@@ -34,10 +38,13 @@ def edge_directions(frames: list, parts: list, max_deg: float, min_deg: float, m
     for k, pm in enumerate(parts, start=1):
         if pm.motion_type != "R":
             continue
-        j = int(np.argmax([(f.labels == k).sum() for f in frames]))
-        f = frames[j]
-        sel = (f.labels == k) & (f.depth > 0)
-        if sel.sum() < min_points:
+        for src in [frames] + ([fallback] if fallback else []):
+            j = int(np.argmax([(f.labels == k).sum() for f in src]))
+            f = src[j]
+            sel = (f.labels == k) & (f.depth > 0)
+            if sel.sum() >= min_points:
+                break
+        else:
             continue
         pts = backproject(f.depth, f.K, f.c2w)[sel]  # [P, 3]
         _, _, vt = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)
@@ -81,22 +88,47 @@ def part_errors(res, frames: list, cfg, dilate_px: int = 3) -> dict:
     return {k: err[k] / cnt[k] for k in err if cnt[k]}
 
 
+def rendered_frames(res, frames: list) -> list:
+    """``frames`` with the label maps an OptimResult ``res`` renders (optimise/labels.py at the
+    render resolution, the frames' labels where the render decides nothing), in the input's
+    part ids."""
+    from video2sim.optimise.labels import render_labels
+
+    Ks = np.stack([f.K for f in frames])
+    c2w = np.stack([f.c2w for f in frames])
+    h, w = frames[0].depth.shape
+    lut = np.zeros(len(res.kept) + 1, np.int64)
+    lut[1:] = res.kept  # the result's ids -> the input's
+    inv = np.zeros(max(max(int(f.labels.max(initial=0)) for f in frames), max(res.kept, default=0)) + 1, np.int64)
+    inv[res.kept] = np.arange(1, len(res.kept) + 1)  # the input's ids -> the result's (0: pruned)
+    fallback = [inv[f.labels] for f in frames]
+    labels, _ = render_labels(res.scene, res.parts, Ks, c2w, [f.depth for f in frames], w, h, fallback)
+    return [replace(f, labels=lut[lab]) for f, lab in zip(frames, labels)]
+
+
 def screen_starts(frames: list, parts: list, tracks: dict, cfg, held: frozenset, small: frozenset) -> tuple:
     """The parts (PartMotion, ids 1..) to start the full optimisation from: each R part with an
-    edge direction (edge_directions) takes it where a short optimisation from it lowers the
-    part's rendering error (part_errors) by cfg.start_min_gain against one from the init.
+    edge direction takes it where a short optimisation from it lowers the part's rendering
+    error (part_errors) by cfg.start_min_gain against the short one from the init. The edge
+    comes from the labels that short run renders (rendered_frames: cleaner than the init's,
+    fridge_mono_s2's left door 2.0 deg from the true hinge against 36 deg), the init's where
+    they hold too few points (edge_directions).
     Returns (parts, info {part id: {"turn_deg", "error_init", "error_edge", "taken"}})."""
     from video2sim.metrics import axis_angle_deg
     from video2sim.optimise.train import optimise
 
-    alt = edge_directions(frames, parts, cfg.start_max_deg, cfg.start_min_deg)
-    alt = {k: d for k, d in alt.items() if k not in held and k not in small}
-    if not alt:
+    hinges = [k for k, pm in enumerate(parts, start=1) if pm.motion_type == "R" and k not in held and k not in small]
+    if not hinges:
         return parts, {}
     short = replace(cfg, iterations=cfg.start_iterations)
+    base = optimise(frames, parts, tracks, short, False, held, small, judge=False)
+    alt = edge_directions(rendered_frames(base, frames), parts, cfg.start_max_deg, cfg.start_min_deg, fallback=frames)
+    alt = {k: d for k, d in alt.items() if k in hinges}
+    if not alt:
+        return parts, {}
     edge_parts = [replace(pm, direction=alt[k]) if k in alt else pm for k, pm in enumerate(parts, start=1)]
-    errs = [part_errors(optimise(frames, p, tracks, short, False, held, small, judge=False), frames, short)
-            for p in (parts, edge_parts)]
+    errs = [part_errors(base, frames, short),
+            part_errors(optimise(frames, edge_parts, tracks, short, False, held, small, judge=False), frames, short)]
     out, info = list(parts), {}
     for k, d in alt.items():
         e0, e1 = errs[0].get(k), errs[1].get(k)

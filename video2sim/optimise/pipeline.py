@@ -26,17 +26,16 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     slides = (getattr(init_res, "preprocess", None) or {}).get("slide_fit", {})
     held = frozenset(int(k) for k, v in slides.items() if v.get("taken")) if cfg.hold_fitted_slides else frozenset()
     small = small_part_ids(init_res, cfg.min_part_render_px * cfg.downscale ** 2)
-    parts, starts = init_res.parts, {}
+    parts, starts, timing = init_res.parts, {}, {}
     if cfg.screen_starts and cfg.use_axis_init:  # monocular-like depth: a hinge may start along its edge
         from video2sim.optimise.starts import screen_starts
 
         t0 = time.perf_counter()
         parts, starts = screen_starts(frames, parts, init_res.tracks, cfg, held, small)
-        starts_s = time.perf_counter() - t0
+        timing["starts_s"] = time.perf_counter() - t0
     res = optimise(frames, parts, init_res.tracks, cfg, progress, held, small)
     res.stats["starts"] = starts
-    if cfg.screen_starts and cfg.use_axis_init:
-        res.timing["starts_s"] = starts_s
+    res.timing.update(timing)
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
     keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)

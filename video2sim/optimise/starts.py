@@ -62,7 +62,7 @@ def part_errors(res, frames: list, cfg, dilate_px: int = 3) -> dict:
     import torch
 
     from video2sim.optimise.labels import pose_scene
-    from video2sim.optimise.train import _draw
+    from video2sim.optimise.train import _draw, culls
 
     scene = res.scene
     ker = np.ones((2 * dilate_px + 1,) * 2, np.uint8)
@@ -79,7 +79,7 @@ def part_errors(res, frames: list, cfg, dilate_px: int = 3) -> dict:
             view = torch.as_tensor(np.linalg.inv(f.c2w), dtype=torch.float32)
             K = torch.as_tensor(f.K, dtype=torch.float32)
             h, w = f.depth.shape
-            out = _draw(mu, qu, scales, opac, scene, view, K, w, h, bg, cfg, cfg.cull_back_faces, res.shading, i)
+            out = _draw(mu, qu, scales, opac, scene, view, K, w, h, bg, cfg, culls(cfg), res.shading, i)
             e = (out["rgb"] - torch.as_tensor(f.image, dtype=torch.float32)).abs().mean(-1).numpy()  # [h, w]
             for k in err:
                 m = cv2.dilate((f.labels == k).astype(np.uint8), ker) > 0

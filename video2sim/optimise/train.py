@@ -43,6 +43,12 @@ def _t(a, device):
     return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)
 
 
+def culls(cfg: OptimConfig) -> bool:
+    """Whether renders cull surfels seen from behind (OptimConfig.cull_back_faces): only when the
+    joint values start from the initialisation's."""
+    return cfg.cull_back_faces and cfg.joint_init == "init" and cfg.use_axis_init
+
+
 def _default_axis(frame0: Frame, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """--no-axis-init: the frame-0 camera's x axis through the part's centroid."""
     return frame0.c2w[:3, 0].copy(), centre
@@ -130,7 +136,7 @@ def _optimise(frames, parts, tracks, cfg: OptimConfig, progress: bool, t_start: 
                 ok &= _init_inliers(parts[k - 1], Xt, cfg.motion_inlier_frac * radius[k])
             trk[k] = (_t(np.nan_to_num(Xt), dev), torch.as_tensor(ok, device=dev))
     data = {"img": img, "nrm": nrm, "view": view, "Ks": Ks, "w": w, "h": h, "bg": bg, "trk": trk,
-            "cull": cfg.cull_back_faces and init_joints, "shade": shade}
+            "cull": culls(cfg), "shade": shade}
     history, judged = [], {}
     held = 1  # frames up to this one are in the sampled window
     warmup = cfg.frame_warmup_frac_init if init_joints else cfg.frame_warmup_frac

@@ -169,6 +169,10 @@ class OptimConfig:
     start_min_deg: float = 3.0  # an edge direction this close to the axis is not tried
     start_max_deg: float = 25.0  # ... nor one this far (no edge of the face is the hinge)
     start_min_gain: float = 0.02  # relative drop of the part's rendering error the edge start must bring
+    plane_labels: bool = True  # the rendered labels' pixels on a static plane that the part's motion maps onto
+    # itself (the floor under a door turning about a vertical hinge) go back to static (video2sim/planes.py; not in
+    # the paper). Mono bench (fast, seed 0): fridge_mono_s1 door_l IoU 0.666 -> 0.834 (a floor patch of 540 px),
+    # fridge_mono_s2 door_r 0.501 -> 0.532; every other part unchanged
     polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
     polish_min_gain: float = 0.0
     snap_labels: bool = True  # the rendered label maps' borders re-cut along the image's edges (boundaries.py), as
@@ -199,7 +203,7 @@ def preset(name: str, **overrides) -> OptimConfig:
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
         cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False, lr_point_mono=None,
-                          lambda_depth_mono=None, screen_starts_mono=False)
+                          lambda_depth_mono=None, screen_starts_mono=False, plane_labels=False)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

@@ -40,6 +40,10 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
     keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
     res.labels = rendered_labels(cap, init_res, res)
+    if cfg.plane_labels:  # floor carried around by a door in its own plane: static (planes.py)
+        from video2sim.planes import clean_labels
+
+        res.labels, res.stats["planes"] = clean_labels(cap, res.labels, res.parts)
     if cfg.polish_axes:
         from video2sim.optimise.polish import polish_axes
 

@@ -171,8 +171,9 @@ class OptimConfig:
     start_min_gain: float = 0.02  # relative drop of the part's rendering error the edge start must bring
     plane_labels: bool = True  # the rendered labels' pixels on a static plane that the part's motion maps onto
     # itself (the floor under a door turning about a vertical hinge) go back to static (video2sim/planes.py; not in
-    # the paper). Mono bench (fast, seed 0): fridge_mono_s1 door_l IoU 0.666 -> 0.834 (a floor patch of 540 px),
-    # fridge_mono_s2 door_r 0.501 -> 0.532; every other part unchanged
+    # the paper). Labels re-rendered from the bench checkpoints (fast, seed 0): fridge_mono_s1 door_l IoU 0.666 ->
+    # 0.879 (a floor patch of 540 px); held-out drawer_sensor_s2 0.721 / 0.623 -> 0.955 / 0.948, fridge_sensor_s2
+    # door 0.798 -> 0.881; the other parts of both suites unchanged but one drawer (0.948 -> 0.945)
     polish_sigma: float = 0.005  # m, the agreement's scale (initialise._depth_score)
     polish_min_gain: float = 0.0
     snap_labels: bool = True  # the rendered label maps' borders re-cut along the image's edges (boundaries.py), as

@@ -76,6 +76,23 @@ def test_swivel_rise_after_the_forward_tracks_die_is_judged_at_both_ends(synth_c
     assert abs(max(seat["translation"], key=abs)) >= 0.06  # true rise 0.088 m
 
 
+def test_swivel_passes_that_share_no_frame_are_joined_across_the_gap(synth_capture, tmp_path):
+    """Swivel chair, 60 frames 256x192, monocular-like depth, seed 2 (the held-out suite's
+    swivel_mono_s2): the forward tracks live in frames 0-15, the reversed ones in 17-59, so no
+    frame holds both and the join had nothing to chain through: R, the 8.8 cm rise lost (AE 6.5
+    deg after the optimisation). Chained through frame 17 with the forward part's motion there,
+    the joined RT motion wins at both ends by depth (+0.61 per point and frame). Measured
+    init-only: RT, rise 0.091 m (true 0.088), AE 0.51 deg, PE 0.91 cm."""
+    cap = synth_capture("swivel", depth="mono", seed=2)
+    proc = subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(cap), "--out", str(tmp_path / "p"),
+                           "--init-only", "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    m = summarize([evaluate_scene(tmp_path / "p", cap)])["Mean"]
+    assert m["TA"] == 1.0 and m["AE"] <= 2.0, m
+    seat = max(json.loads((tmp_path / "p" / "analysis.json").read_text())["parts"], key=lambda p: p["mask_pixels_frame0"])
+    assert 0.06 <= abs(max(seat["translation"], key=abs)) <= 0.12  # true rise 0.088 m
+
+
 def test_forward_chance_counts_forward_seeds_in_the_frame0_footprint():
     """initialise._forward_chance: forward seed pixels inside a reversed-pass part's frame-0
     footprint (its points projected, closed by 2 px) per reversed track. A 10 x 10 px patch at

@@ -52,6 +52,8 @@ class AxisConfig:
     # the sensor door's reversed copies lose 0.02 and 0.31; the sensor lift chair's RT seat loses 0.10 (stays RT);
     # fridge_mono_s1 gains 0.16 (RT, as at frame 0 alone); fridge_mono_s2's T door gains 0.53 (RT; same final result)
     join_min_gain: float = -0.01
+    join_max_gap: int = 3  # frames between the forward tracks' last and the reversed tracks' first frame where the
+    # two passes share no frame: chained through the forward part's motion there (_join_passes)
     refine_joints: bool = True  # R / RT: refine the axis and the joint values together against depth (icp.refine_screw_joints)
     # with depth, a part the tracks leave ambiguous (the RT fit passes the paper's rule, the simpler types' residuals
     # are between depth_decides_ratio and occam_ratio x RT's) takes the type whose completed motion agrees best with
@@ -479,15 +481,25 @@ def _join_passes(g: Found, f: Found, n: int, cfg: AxisConfig, clouds, K, c2w) ->
     live and rises after they die: R forward, RT reversed), the two sets of tracked transforms
     are chained through a frame both measured into one set from frame 0, and the part takes
     the motion type that covers both (R + T or R + RT -> RT) if that set's fit still shows it
-    by the paper's rule. Otherwise g is kept as it is."""
+    by the paper's rule. Where the passes share no frame but lie at most cfg.join_max_gap frames
+    apart (swivel_mono_s2: forward tracks in frames 0-15, reversed ones in 17-59), they are
+    chained through the reversed pass's first frame, with g's motion there (its joint values
+    followed by depth once its tracks died). Otherwise g is kept as it is."""
     a, b = g.motion.motion_type, f.motion.motion_type
     union = "RT" if {a, b} in ({"R", "T"}, {"R", "RT"}, {"T", "RT"}) else None
     common = sorted(set(g.T_ref) & set(f.T_ref) - {0})
-    if union is None or not common or set(f.T_ref) <= set(g.T_ref):
+    if union is None or set(f.T_ref) <= set(g.T_ref):
         return g
-    s = common[len(common) // 2]
+    if common:
+        s = common[len(common) // 2]
+        T_s = g.T_ref[s]
+    else:
+        s = min(f.T_ref)
+        if s == 0 or s - max(g.T_ref) > cfg.join_max_gap:
+            return g
+        T_s = g.motion.transforms()[s]
     T0 = dict(g.T_ref)  # frame -> transform from frame 0
-    via = np.linalg.inv(f.T_ref[s]) @ g.T_ref[s]  # frame 0 -> the last frame, through frame s
+    via = np.linalg.inv(f.T_ref[s]) @ T_s  # frame 0 -> the last frame, through frame s
     for t, M in f.T_ref.items():
         T0.setdefault(t, M @ via)
     X0 = g.X0[np.isfinite(g.X0).all(1)]

@@ -71,6 +71,8 @@ class OptimConfig:
     # downscale^2 at the capture's) keeps the init's motion and labels (pipeline.keep_small_parts); the faucet
     # lever is 117 px at 256x192, 29 px at the fast preset's 128x96: optimised, AE 2.9 -> 8.9 deg, IoU 0.51 -> 0.09;
     # the laptop lid (584 px, 146 at 128x96) gains from the optimisation: AE 3.2 -> 2.2 deg, IoU 0.69 -> 0.88
+    merge_tiny_parts: bool = True  # a part under min_part_render_px whose frame-0 label touches a larger part's is
+    # merged into it after the optimisation (pipeline.merge_tiny_parts; not in the paper)
     explain_min_init: float = 0.1  # the bar for a component the init's track-based model selection also
     # found (classify.decide; not with --no-axis-init). The spurious components measured above were not
     # init-typed; the swivel chair's true rise explains 0.16 (fast, sensor) and was dropped at 0.2
@@ -204,7 +206,7 @@ def preset(name: str, **overrides) -> OptimConfig:
     iterations at half resolution for 2 CPU cores (the CPU default)."""
     if name == "paper":
         cfg = OptimConfig(sh_degree=3, shading=False, polish_axes=False, hold_fitted_slides=False, lr_point_mono=None,
-                          lambda_depth_mono=None, screen_starts_mono=False, plane_labels=False)
+                          lambda_depth_mono=None, screen_starts_mono=False, plane_labels=False, merge_tiny_parts=False)
     elif name == "fast":
         cfg = OptimConfig(iterations=1000, iter_judge=500, downscale=2, later_frame_step=10,
                           lr_dphi=6e-3, lr_dalpha=3e-3, lr_direction=4e-3, lr_point=4e-3, lr_final_frac=0.05,

@@ -36,6 +36,8 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     res = optimise(frames, parts, init_res.tracks, cfg, progress, held, small)
     res.stats["starts"] = starts
     res.timing.update(timing)
+    if cfg.merge_tiny_parts:  # too small to judge, and touching a larger part: a piece of it
+        res.stats["merged"] = merge_tiny_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
     keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
@@ -99,7 +101,7 @@ def rendered_labels(cap, init_res, res: OptimResult) -> list[np.ndarray]:
     (keep_small_parts)."""
     from video2sim.optimise.labels import capture_labels
 
-    init_labels = relabel(init_res.labels, res.kept)
+    init_labels = relabel(init_res.labels, res.kept, {int(j): k for j, k in res.stats.get("merged", {}).items()})
     labels, _ = capture_labels(cap, res.scene, res.trained_parts or res.parts, init_labels)
     for k in res.stats.get("init_motion", []):  # a part too small to render: its init labels
         labels = [np.where(lab0 == k, k, np.where(lab == k, 0, lab)) for lab, lab0 in zip(labels, init_labels)]
@@ -114,6 +116,44 @@ def small_part_ids(init_res, min_px: float) -> frozenset:
     explained 0.105 of its loss, under explain_min 0.2, and it was pruned; faucet_sensor_s0's,
     113 px, explained 0.285."""
     return frozenset(k for k in range(1, len(init_res.parts) + 1) if int((init_res.labels[0] == k).sum()) < min_px)
+
+
+def merge_tiny_parts(init_res, res: OptimResult, min_px: float) -> dict:
+    """Retained parts that cover fewer than min_px pixels of frame 0 (too small for the losses to
+    judge, small_part_ids) and whose frame-0 label touches that of a retained part of at least
+    min_px are merged into the one they share the most border with (in place: their Gaussians
+    take its id; they leave res.parts and res.kept, the rest renumbered 1..). A seat's sliver that
+    tracked a motion of its own, 112-188 px: swivel_mono_s1's, swivel_mono_s2's two (held-out),
+    swivel_sensor_s2's, each a false part. A small part alone on the static scene (a faucet
+    lever) is kept. Returns {input id: input id it was merged into}."""
+    import cv2
+    import torch
+
+    lab0 = init_res.labels[0]
+    size = {old: int((lab0 == old).sum()) for old in res.kept}
+    ker = np.ones((5, 5), np.uint8)
+    into = {}
+    for old in res.kept:
+        if size[old] >= min_px:
+            continue
+        ring = lab0[(cv2.dilate((lab0 == old).astype(np.uint8), ker) > 0) & (lab0 != old)]
+        touch = {o: int((ring == o).sum()) for o in res.kept if o != old and size[o] >= min_px}
+        touch = {o: c for o, c in touch.items() if c > 0}
+        if touch:
+            into[old] = max(touch, key=touch.get)
+    if not into:
+        return {}
+    keep = [k for k, old in enumerate(res.kept, start=1) if old not in into]
+    new_id = {res.kept[k - 1]: i for i, k in enumerate(keep, start=1)}
+    lut = torch.zeros(len(res.kept) + 1, dtype=torch.long)
+    for k, old in enumerate(res.kept, start=1):
+        lut[k] = new_id[into.get(old, old)]
+    res.scene.part = lut[res.scene.part]
+    res.parts = [res.parts[k - 1] for k in keep]
+    if res.trained_parts is not None:
+        res.trained_parts = [res.trained_parts[k - 1] for k in keep]
+    res.kept = [res.kept[k - 1] for k in keep]
+    return {str(old): int(k) for old, k in into.items()}
 
 
 def keep_small_parts(init_res, res: OptimResult, min_px: float) -> None:
@@ -156,11 +196,14 @@ def refit_turned(cap, labels: list[np.ndarray], res: OptimResult, min_share: flo
     res.stats["turned"] = done
 
 
-def relabel(labels: list[np.ndarray], kept: list[int]) -> list[np.ndarray]:
-    """Init label maps [H, W] -> retained parts renumbered 1.. (pruned parts -> 0, static)."""
-    lut = np.zeros(max([int(lab.max(initial=0)) for lab in labels] + kept + [0]) + 1, np.int64)
+def relabel(labels: list[np.ndarray], kept: list[int], merged: dict | None = None) -> list[np.ndarray]:
+    """Init label maps [H, W] -> retained parts renumbered 1.. (pruned parts -> 0, static; a part
+    merged into a retained one, merged {input id: input id}, -> that one's new id)."""
+    lut = np.zeros(max([int(lab.max(initial=0)) for lab in labels] + kept + list(merged or {}) + [0]) + 1, np.int64)
     for new, old in enumerate(kept, start=1):
         lut[old] = new
+    for old, into in (merged or {}).items():
+        lut[old] = lut[into]
     return [lut[lab] for lab in labels]
 
 

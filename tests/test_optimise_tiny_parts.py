@@ -15,7 +15,7 @@ def _setup():
     lab[30:34, 10:20] = 2  # a 40 px sliver along its bottom edge
     lab[5:30, 40:55] = 4  # a door, 375 px
     lab[34:38, 50:53] = 3  # a 12 px lever away from both
-    init_res = SimpleNamespace(labels=[lab, lab.copy()])
+    init_res = SimpleNamespace(labels=[lab, lab.copy()], parts=[None] * 4)  # 4 input parts
     kept = [1, 2, 3, 4]  # every input part retained
     gauss = torch.tensor([0, 1, 1, 2, 2, 3, 4, 4, 0])  # Gaussians' result ids
     parts = ["seat", "sliver", "lever", "door"]

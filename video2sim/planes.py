@@ -123,7 +123,7 @@ def clean_labels(cap, labels: list, parts: list, cfg: PlaneConfig | None = None)
         if not planes or not (lab > 0).any():
             out.append(lab)
             continue
-        new, dropped = off_plane_labels(lab, cap.depth(i), cap.K_of(i), c2w[i], parts, planes, cfg)
+        new, dropped = off_plane_labels(lab, d0 if i == 0 else cap.depth(i), cap.K_of(i), c2w[i], parts, planes, cfg)
         for k, v in dropped.items():
             total[str(k)] = total.get(str(k), 0) + v
         out.append(new)

@@ -25,7 +25,8 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     frames = load_frames(cap, init_res.labels, cfg.downscale)
     slides = (getattr(init_res, "preprocess", None) or {}).get("slide_fit", {})
     held = frozenset(int(k) for k, v in slides.items() if v.get("taken")) if cfg.hold_fitted_slides else frozenset()
-    small = small_part_ids(init_res, cfg.min_part_render_px * cfg.downscale ** 2)
+    min_px = cfg.min_part_render_px * cfg.downscale ** 2  # a part under this at the capture's resolution: too small
+    small = small_part_ids(init_res, min_px)
     parts, starts, timing = init_res.parts, {}, {}
     if cfg.screen_starts and cfg.use_axis_init:  # monocular-like depth: a hinge may start along its edge
         from video2sim.optimise.starts import screen_starts
@@ -37,10 +38,10 @@ def run_optimise(cap, init_res, cfg: OptimConfig, progress: bool = True) -> Opti
     res.stats["starts"] = starts
     res.timing.update(timing)
     if cfg.merge_tiny_parts:  # too small to judge, and touching a larger part: a piece of it
-        res.stats["merged"] = merge_tiny_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
+        res.stats["merged"] = merge_tiny_parts(init_res, res, min_px)
     if cfg.refit_turned:
         refit_turned(cap, init_res.labels, res, cfg.turned_min_share)
-    keep_small_parts(init_res, res, cfg.min_part_render_px * cfg.downscale ** 2)
+    keep_small_parts(init_res, res, min_px)
     res.labels = rendered_labels(cap, init_res, res)
     if cfg.plane_labels:  # floor carried around by a door in its own plane: static (planes.py)
         from video2sim.planes import clean_labels
@@ -130,14 +131,14 @@ def merge_tiny_parts(init_res, res: OptimResult, min_px: float) -> dict:
     import torch
 
     lab0 = init_res.labels[0]
-    size = {old: int((lab0 == old).sum()) for old in res.kept}
+    tiny = small_part_ids(init_res, min_px)
     ker = np.ones((5, 5), np.uint8)
     into = {}
     for old in res.kept:
-        if size[old] >= min_px:
+        if old not in tiny:
             continue
         ring = lab0[(cv2.dilate((lab0 == old).astype(np.uint8), ker) > 0) & (lab0 != old)]
-        touch = {o: int((ring == o).sum()) for o in res.kept if o != old and size[o] >= min_px}
+        touch = {o: int((ring == o).sum()) for o in res.kept if o not in tiny}
         touch = {o: c for o, c in touch.items() if c > 0}
         if touch:
             into[old] = max(touch, key=touch.get)

@@ -30,12 +30,13 @@ The parts found join initialise.Found; analyze.run_init's prune_parts then label
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from video2sim.geometry import backproject, perpendicular_basis, project
+from video2sim.pixel_turn import PixelTurnConfig, front_tracks, grow_turn, pixel_gain
 from video2sim.screw import apply
 from video2sim.tracks import Tracks, chain, depth_at, lift
 
@@ -74,6 +75,7 @@ class SmallPartConfig:
     occam_ratio: float = 1.0  # R is kept when its residual times this is below T's (both fitted to all frames)
     min_gain: float = 3.0  # the motion's track residual must be this many times below the static one's
     max_axis_radii: float = 15.0  # a turning part's axis passes within this many radii (at least 2 cm) of its tracks
+    pixels: PixelTurnConfig = field(default_factory=PixelTurnConfig)  # the turn fitted to pixels where 3D fails
 
 
 def see_through_counts(ref: int, depths: list, K: np.ndarray, c2w: np.ndarray, frames, tol_abs: float,
@@ -206,6 +208,7 @@ class TrackSet:
     sigma: np.ndarray  # [3] noise of a static track's position in camera x, y, z (m): lateral from flow, z from depth
     X_region: np.ndarray | None = None  # [M, N, 3] every track of the seed region, forward order
     uv_region: np.ndarray | None = None  # [M, 2] their pixels at the seed frame
+    uv: np.ndarray | None = None  # [G, N, 2] the tracks' pixels per frame, forward order (not cut at 3D jumps)
 
 
 def cut_slips(tr: Tracks, max_step: float) -> Tracks:
@@ -298,7 +301,8 @@ def fit_joint(sets: list, kind: str, c2w: np.ndarray, f_scale: float = 2.0, min_
     fixed random subset)."""
     sets = [ts if len(ts.X_ref) <= max_tracks else
             replace(ts, **{k: getattr(ts, k)[np.sort(np.random.default_rng(0).choice(len(ts.X_ref), max_tracks, replace=False))]
-                           for k in ("X_ref", "X", "uv_ref")}) for ts in sets]
+                           for k in ("X_ref", "X", "uv_ref") + (("uv",) if ts.uv is not None else ())})
+            for ts in sets]
 
     n = sets[0].X.shape[1]
     step = max_step if max_step is not None else (0.03 if kind == "R" else 0.005)
@@ -427,7 +431,7 @@ def grow_members(sets: list, kind: str, fit, c2w: np.ndarray, min_move: float = 
         for i in np.flatnonzero(use.sum(1) >= 3):
             r, s0 = np.median(res[i, use[i]]), np.median(still[i, use[i]])
             keep[i] = r < max_res and r * gain < s0
-        out.append(replace(ts, X_ref=X_ref[keep], X=ts.X_region[keep], uv_ref=ts.uv_region[keep]))
+        out.append(replace(ts, X_ref=X_ref[keep], X=ts.X_region[keep], uv_ref=ts.uv_region[keep], uv=None))
     return out
 
 
@@ -445,8 +449,52 @@ def static_residual(sets: list, c2w: np.ndarray, min_disp: float = 0.01) -> floa
     return float(np.quantile(r, 0.75)) if len(r) >= 3 else 0.0
 
 
+def pixel_motion(sets: list, K: np.ndarray, c2w: np.ndarray, cfg: PixelTurnConfig, min_gain: float, near: int = 10):
+    """The turn of one part fitted to its tracks' pixels (pixel_turn.grow_turn), per track set
+    with pixels, from the 3D fit (fit_joint) to the ``near`` frames next to its seed frame; the set
+    explained best by ``min_gain`` or more against a static scene (pixel_gain) wins. Returns
+    ([TrackSet]: its tracks kept (the near depth cluster, cut where they slipped), their seed
+    points moved along their rays to the fitted depths; (direction, point, joint values [N], gain))
+    or None."""
+    best = None
+    for ts in sets:
+        if ts.uv is None:
+            continue
+        Rr, C = c2w[ts.ref, :3, :3], c2w[ts.ref, :3, 3]
+        z = (ts.X_ref - C) @ Rr[:, 2]  # [G] seed depths
+        fr = front_tracks(z, cfg.front_gap)
+        if fr.sum() < cfg.min_tracks:
+            continue
+        if fr.sum() > cfg.max_tracks:  # a fixed random subset (the fit's time grows with the tracks)
+            keep = np.sort(np.random.default_rng(0).choice(np.flatnonzero(fr), cfg.max_tracks, replace=False))
+            fr = np.zeros(len(z), bool)
+            fr[keep] = True
+        X = ts.X[fr]  # [g, N, 3]
+        Xw = X.copy()
+        Xw[:, np.abs(np.arange(X.shape[1]) - ts.ref) > near] = np.nan
+        init = fit_joint([replace(ts, X_ref=ts.X_ref[fr], X=Xw, uv_ref=ts.uv_ref[fr], uv=None)], "R", c2w)
+        if init is None:
+            continue
+        uv = ts.uv[fr]  # [g, N, 2]
+        grown = grow_turn(uv, np.isfinite(uv[..., 0]), ts.ref, K, c2w, z[fr], init[:3], cfg)
+        if grown is None:
+            continue
+        fit, mask = grown
+        gain = pixel_gain(uv, mask, ts.ref, K, c2w, z[fr], fit, cfg)
+        if gain < min_gain or (best is not None and gain <= best[1][3]):
+            continue
+        keep = mask.sum(1) >= 3  # [g]
+        u = ts.uv_ref[fr][keep]
+        ray = np.stack([(u[:, 0] - K[0, 2]) / K[0, 0], (u[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(u))], 1) @ Rr.T
+        X_ref = C + ray * (z[fr][keep] * np.exp(fit.scale[keep]))[:, None]  # [G', 3] on the rays, fitted depth
+        Xk = np.where(mask[keep][..., None], X[keep], np.nan)
+        kept = replace(ts, X_ref=X_ref, X=Xk, uv_ref=u, uv=np.where(mask[keep][..., None], uv[keep], np.nan))
+        best = ([kept], (fit.direction, fit.point, fit.x, gain))
+    return best
+
+
 def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_radii: float = 15.0, min_gain: float = 3.0,
-                 grow_rounds: int = 2, refine: bool = False, fit_r=None):
+                 grow_rounds: int = 2, refine: bool = False, fit_r=None, pixels: PixelTurnConfig | None = None):
     """initialise.PartMotion of one small part from its track sets (TrackSet), or None. R and T
     are each fitted to every tracked frame at once (fit_joint), after ``grow_rounds`` rounds of
     gathering the tracks that follow the likelier one (grow_members); R is kept when it turns by at
@@ -455,16 +503,19 @@ def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_ra
     move enough). Frames beyond the tracked ones are registered along the axis to each frame's
     depth (icp.joint_search, as init_part does); with ``refine``, the axis is then refined
     against every frame's depth (icp.refine_screw: off by default, the few noisy normals of a
-    small part pull it off by degrees). Returns (the motion or None, the track sets it was fitted
-    to)."""
+    small part pull it off by degrees). When the 3D fits explain the tracks too little and
+    ``pixels`` is given, the turn fitted to the tracks' pixels (pixel_motion) is tried instead: it
+    is kept as R where it turns by theta_min about a line near the part. Returns (the motion or
+    None, the track sets it was fitted to, whether by pixels)."""
     from video2sim.icp import joint_search, refine_screw
     from video2sim.initialise import PartMotion, _depth_of, _normals_at, _orient
     from video2sim.screw import motion_type
 
     n = sets[0].X.shape[1]
+    candidates = sets
     fits = {"R": fit_r or fit_joint(sets, "R", c2w), "T": fit_joint(sets, "T", c2w)}
     if fits["R"] is None or fits["T"] is None:
-        return None, sets
+        return None, sets, False
     # the likelier motion (theta_min rule) gathers the region's other tracks that follow it, and
     # both motions are fitted again to the same tracks
     first = "R" if np.degrees(np.abs(fits["R"][2]).max()) >= axis_cfg.theta_min_deg else "T"
@@ -476,18 +527,26 @@ def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_ra
     other = "T" if first == "R" else "R"
     fits[other] = fit_joint(sets, other, c2w)
     if fits["R"] is None or fits["T"] is None:
-        return None, sets
-    turn = np.degrees(np.abs(fits["R"][2]).max())
+        return None, sets, False
+    by_pixels = False
     if static_residual(sets, c2w) < min_gain * min(fits["R"][3], fits["T"][3]):
-        return None, sets  # the motion explains the tracks little better than no motion: noise
+        # the 3D motion explains the tracks little better than no motion: depth noise, or a part
+        # whose 3D points are as far off as it moves; its pixels may still show it turning
+        px = pixel_motion(candidates, K, c2w, pixels, min_gain) if pixels is not None and pixels.enabled else None
+        if px is None:
+            return None, sets, by_pixels
+        sets, fits["R"], by_pixels = px[0], px[1], True
+    turn = np.degrees(np.abs(fits["R"][2]).max())
     d, q, x, _ = fits["R"]
     X0 = np.concatenate([P[:, 0] for P in _predict(sets, "R", d, q, x)])  # [G, 3] every track at frame 0
     c = np.median(X0, axis=0)
     radius = float(np.percentile(np.linalg.norm(X0 - c, axis=1), 95))
     off = np.linalg.norm(np.cross(c - q, d))  # the axis' distance from the part
     # a slide is mimicked by a small turn about a far line: R must turn, about a line near the part
-    if not (turn >= axis_cfg.theta_min_deg and off <= max_axis_radii * max(radius, 0.02)
-            and fits["R"][3] * occam < fits["T"][3]):
+    near = turn >= axis_cfg.theta_min_deg and off <= max_axis_radii * max(radius, 0.02)
+    if by_pixels and not near:
+        return None, sets, by_pixels
+    if not by_pixels and not (near and fits["R"][3] * occam < fits["T"][3]):
         kind = "T"
         d, q, x, _ = fits["T"]
         X0 = np.concatenate([P[:, 0] for P in _predict(sets, "T", d, q, x)])
@@ -498,13 +557,16 @@ def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_ra
     mt = motion_type(np.abs(x).max() if kind == "R" else 0.0, np.abs(x).max() if kind == "T" else 0.0, radius,
                      axis_cfg.phi_min, axis_cfg.alpha_min_frac)
     if mt is None:
-        return None, sets
+        return None, sets, by_pixels
     seen = np.zeros(n, bool)  # [N] frames some track sees (the seed frames included)
     for ts in sets:
         seen |= np.isfinite(ts.X[..., 0]).sum(0) >= 3
     lo, hi = int(np.flatnonzero(seen).min()), int(np.flatnonzero(seen).max())
     x = x.copy()
-    if lo > 0 or hi < n - 1:  # tracks lost: search along the axis, outwards from the tracked frames
+    # tracks lost: search along the axis, outwards from the tracked frames. Not after the pixel fit:
+    # its smoothness prior carries the joint to frame 0, and the search, on the depth that tilted
+    # the 3D fit, turned faucet_mono_s1's lever by 94 deg (true 37)
+    if not by_pixels and (lo > 0 or hi < n - 1):
         src = X0[np.isfinite(X0).all(1)]
         src_n = _normals_at(clouds[0], K, c2w[0], src)
         step = np.abs(np.diff(x[lo : hi + 1])).max(initial=0.0)
@@ -519,7 +581,7 @@ def small_motion(sets: list, clouds, K, c2w, axis_cfg, occam: float, max_axis_ra
         src = X0[np.isfinite(X0).all(1)]
         d, q = refine_screw(src, _normals_at(clouds[0], K, c2w[0], src), d, q, mt, phi, alpha, clouds, K, c2w)
     d, phi, alpha = _orient(d, phi, alpha, mt)  # the opening positive
-    return PartMotion(mt, d, q, phi, alpha, None, radius), sets
+    return PartMotion(mt, d, q, phi, alpha, None, radius), sets, by_pixels
 
 
 def _track_sets(images, depths, K, c2w, found: list, cfg, sc: SmallPartConfig, flow, reverse: bool) -> list:
@@ -541,6 +603,7 @@ def _track_sets(images, depths, K, c2w, found: list, cfg, sc: SmallPartConfig, f
             tr = crop_tracks(ims, dps, K, cw, region, sc, flow)
             if tr is None:
                 continue
+            uv_all = tr.uv  # [M, N, 2] before the 3D slip cut: the pixel fit cuts its own
             tr = cut_slips(tr, sc.max_step_abs + sc.max_step_sigma * track_noise(tr, np.ones(len(tr.xyz), bool), cw,
                                                                                 sc.min_sigma)[2])
             z0 = depth_at(dps[0], tr.uv[:, 0])
@@ -551,7 +614,7 @@ def _track_sets(images, depths, K, c2w, found: list, cfg, sc: SmallPartConfig, f
             X = tr.xyz[idx][:, ::-1] if rev else tr.xyz[idx]  # [G, N, 3] forward order
             out.append(TrackSet(n - 1 if rev else 0, tr.xyz[idx, 0], X, tr.uv[idx, 0], tr.xyz[:, 0],
                                 track_noise(tr, ~cand, cw, sc.min_sigma), tr.xyz[:, ::-1] if rev else tr.xyz,
-                                tr.uv[:, 0]))
+                                tr.uv[:, 0], uv_all[idx][:, ::-1] if rev else uv_all[idx]))
     return out
 
 
@@ -607,10 +670,12 @@ def find_small_parts(images, depths, fw, bw, K, c2w, clouds, found: list, cfg, r
     out = []
     sets = _track_sets(images, depths, K, c2w, found, cfg, sc, make_flow(cfg.flow_model), reverse)
     for group, fit_r in _group_sets(sets, c2w, sc.join_dist, sc.join_factor):
-        pm, _grown = small_motion(group, clouds, K, c2w, cfg.axis, sc.occam_ratio, sc.max_axis_radii, sc.min_gain,
-                                  fit_r=fit_r)
+        pm, fitted, by_pixels = small_motion(group, clouds, K, c2w, cfg.axis, sc.occam_ratio, sc.max_axis_radii,
+                                             sc.min_gain, fit_r=fit_r, pixels=sc.pixels)
         if pm is None:
             continue
+        if by_pixels:  # its tracks: the near ones, up to where they slipped, at their fitted depths
+            group = fitted
         M = pm.transforms()  # [N, 4, 4]
         X0 = np.concatenate([apply(np.linalg.inv(M[ts.ref]), ts.X_ref) for ts in group])  # [G, 3]
         Xt = np.concatenate([ts.X for ts in group])  # [G, N, 3]

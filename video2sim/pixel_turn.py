@@ -60,6 +60,12 @@ def rotate_frames(X: np.ndarray, d: np.ndarray, q: np.ndarray, phi: np.ndarray) 
     return q + p[:, None] * c + np.cross(d, p)[:, None] * s + along * (1 - c)
 
 
+def seed_points(uv: np.ndarray, z: np.ndarray, K: np.ndarray, c2w: np.ndarray) -> np.ndarray:
+    """Pixels uv [G, 2] at depths z [G] in the camera c2w [4, 4] -> world points [G, 3]."""
+    ray = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
+    return c2w[:3, 3] + (ray * z[:, None]) @ c2w[:3, :3].T
+
+
 def front_tracks(z: np.ndarray, min_gap: float) -> np.ndarray:
     """[G] bool: the near cluster of the seed depths z [G] (Otsu's two-class split) where the two
     clusters' medians lie more than ``min_gap`` m apart (a small part's own depths span a few cm:
@@ -99,9 +105,6 @@ def fit_turn(uv: np.ndarray, mask: np.ndarray, ref: int, K: np.ndarray, c2w: np.
     m = mask.copy()
     m[:, ref] = False
     gi, ti = np.nonzero(m)
-    u = uv[:, ref]
-    ray = np.stack([(u[:, 0] - K[0, 2]) / K[0, 0], (u[:, 1] - K[1, 2]) / K[1, 1], np.ones(G)], 1) @ c2w[ref, :3, :3].T
-    C = c2w[ref, :3, 3]
     w2c = np.linalg.inv(c2w)  # [N, 4, 4]
     E = perpendicular_basis(d0)  # [3, 2]
     na = 0 if static else 4 + N  # axis (2 direction + 2 point) and joint parameters come first
@@ -114,7 +117,7 @@ def fit_turn(uv: np.ndarray, mask: np.ndarray, ref: int, K: np.ndarray, c2w: np.
 
     def pixels(p):  # [G, N, 2]
         d, q, x, s = unpack(p)
-        X = C + ray * (z_ref * np.exp(s))[:, None]  # [G, 3]
+        X = seed_points(uv[:, ref], z_ref * np.exp(s), K, c2w[ref])  # [G, 3]
         P = np.repeat(X[:, None], N, 1) if static else rotate_frames(X, d, q, x - x[ref])
         return project_frames(P, K, w2c)
 

@@ -36,7 +36,8 @@ import cv2
 import numpy as np
 
 from video2sim.geometry import backproject, perpendicular_basis, project
-from video2sim.pixel_turn import PixelTurnConfig, front_tracks, grow_turn, pixel_gain
+from video2sim.pixel_turn import PixelTurnConfig, front_tracks, grow_turn, pixel_gain, seed_points
+from video2sim.pixel_turn import rotate_frames as _rotate  # Rodrigues: points [G, 3], angles [F] -> [G, F, 3]
 from video2sim.screw import apply
 from video2sim.tracks import Tracks, chain, depth_at, lift
 
@@ -186,14 +187,6 @@ def crop_tracks(images: list, depths: list, K: np.ndarray, c2w: np.ndarray, regi
         xyz[ok, t] = lift(uv[ok, t], z, K, c2w[t])
     uv[~np.isfinite(xyz[..., 0])] = np.nan
     return Tracks(uv, xyz, np.zeros(len(uv0), int))
-
-
-def _rotate(P: np.ndarray, d: np.ndarray, q: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """Points P [G, 3] turned by each of phi [F] about the line (d, q) -> [G, F, 3] (Rodrigues)."""
-    p = P - q  # [G, 3]
-    c, s = np.cos(phi)[None, :, None], np.sin(phi)[None, :, None]  # [1, F, 1]
-    along = (p @ d)[:, None, None] * d  # [G, 1, 3]
-    return q + p[:, None] * c + np.cross(d, p)[:, None] * s + along * (1 - c)
 
 
 @dataclass
@@ -485,8 +478,7 @@ def pixel_motion(sets: list, K: np.ndarray, c2w: np.ndarray, cfg: PixelTurnConfi
             continue
         keep = mask.sum(1) >= 3  # [g]
         u = ts.uv_ref[fr][keep]
-        ray = np.stack([(u[:, 0] - K[0, 2]) / K[0, 0], (u[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(u))], 1) @ Rr.T
-        X_ref = C + ray * (z[fr][keep] * np.exp(fit.scale[keep]))[:, None]  # [G', 3] on the rays, fitted depth
+        X_ref = seed_points(u, z[fr][keep] * np.exp(fit.scale[keep]), K, c2w[ts.ref])  # [G', 3] at the fitted depths
         Xk = np.where(mask[keep][..., None], X[keep], np.nan)
         kept = replace(ts, X_ref=X_ref, X=Xk, uv_ref=u, uv=np.where(mask[keep][..., None], uv[keep], np.nan))
         best = ([kept], (fit.direction, fit.point, fit.x, gain))

@@ -38,6 +38,8 @@ class PixelTurnConfig:
     slip_px: float = 2.0  # a track slipped where its reprojection error exceeds this ...
     slip_run: int = 2  # ... in this many consecutive kept frames
     min_tracks: int = 6  # the fit stops growing when fewer tracks are left
+    min_start_tracks: int = 20  # near tracks a set needs to be tried (a 6-track set of drawer_sensor_s2_posenoise,
+    # static, scored 2.75 against the bar of 3; the lever 5.75 with 119)
     max_tracks: int = 150  # tracks per set at most (a fixed random subset of the near ones)
     front_gap: float = 0.06  # m: the seed depths split in two where the clusters' medians lie this far apart
     max_nfev: int = 60  # per fit (each growth step starts from the last one's solution)

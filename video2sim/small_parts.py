@@ -456,7 +456,7 @@ def pixel_motion(sets: list, K: np.ndarray, c2w: np.ndarray, cfg: PixelTurnConfi
         Rr, C = c2w[ts.ref, :3, :3], c2w[ts.ref, :3, 3]
         z = (ts.X_ref - C) @ Rr[:, 2]  # [G] seed depths
         fr = front_tracks(z, cfg.front_gap)
-        if fr.sum() < cfg.min_tracks:
+        if fr.sum() < cfg.min_start_tracks:
             continue
         if fr.sum() > cfg.max_tracks:  # a fixed random subset (the fit's time grows with the tracks)
             keep = np.sort(np.random.default_rng(0).choice(np.flatnonzero(fr), cfg.max_tracks, replace=False))

@@ -71,3 +71,27 @@ def test_small_faucet_lever_is_found(synth_capture, tmp_path):
     gt = json.loads((cap / "ground_truth.json").read_text())["parts"][0]
     part = next(p for p in doc["parts"] if p["id"] == lever["pred_id"])
     assert abs(max(part["rotation"]) - max(gt["rotation"])) < np.radians(5.0)
+
+
+def test_mono_faucet_lever_is_found_by_its_pixels(synth_capture, tmp_path):
+    """faucet_mono_s1 (the bench scene: monocular-like depth, 60 frames at 256x192): the lever's
+    monocular 3D points are as far off as it moves, and the 3D fit explains its tracks 1.6x better
+    than no motion (the bar is 3): it was missed. Fitted to its tracks' pixels (pixel_turn.py) it is
+    found with --init-only: R, AE 5.8 deg (the bar here 8: its direction is weakly fixed by its
+    pixels, see README), opening 38.3 deg (within 5 of the true 37.2), the only turning part (the
+    init's one false part is a 2206-px slide of the main path, which the optimisation drops)."""
+    cap = synth_capture("faucet", frames=60, width=256, height=192, depth="mono", seed=1)
+    out = tmp_path / "pred"
+    proc = subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(cap), "--out", str(out),
+                           "--init-only", "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    res = evaluate_scene(out, cap)
+    lever = res["parts"][0]
+    assert lever["pred_id"] is not None, "the lever was not found"
+    assert lever["pred_type"] == "R"
+    assert lever["ae_deg"] <= 8.0, lever
+    doc = json.loads((out / "analysis.json").read_text())
+    assert [p["motion_type"] for p in doc["parts"]].count("R") == 1
+    gt = json.loads((cap / "ground_truth.json").read_text())["parts"][0]
+    part = next(p for p in doc["parts"] if p["id"] == lever["pred_id"])
+    assert abs(np.abs(part["rotation"]).max() - max(gt["rotation"])) < np.radians(5.0)

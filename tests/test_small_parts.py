@@ -51,11 +51,9 @@ def test_see_through_counts_flag_a_moved_point_only():
     assert counts[10:12, 12:16].min() == 3 and counts[:4].max() == 0 and counts[:, :6].max() == 0
 
 
-def test_small_faucet_lever_is_found(synth_capture, tmp_path):
-    """Faucet, sensor depth, given poses, 30 frames at 256x192: the lever lifts by 30-40 deg
-    between 15 % and 85 % of the video. Before small_parts.py no part was found; today R, AE
-    2.4 deg, PE 0.1 cm, frame-0 IoU 0.49, opening 36.0 of 37.2 deg, no false part."""
-    cap = synth_capture("faucet", frames=30, width=256, height=192, depth="sensor", seed=0)
+def _lever_init_only(cap, tmp_path):
+    """`analyze --init-only` on a faucet capture -> (evaluate_scene's result, analysis.json, the
+    true lever, its row of the evaluation), the lever found as R."""
     out = tmp_path / "pred"
     proc = subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(cap), "--out", str(out),
                            "--init-only", "--quiet"], capture_output=True, text=True)
@@ -64,11 +62,20 @@ def test_small_faucet_lever_is_found(synth_capture, tmp_path):
     lever = res["parts"][0]
     assert lever["pred_id"] is not None, "the lever was not found"
     assert lever["pred_type"] == "R"
+    doc = json.loads((out / "analysis.json").read_text())
+    gt = json.loads((cap / "ground_truth.json").read_text())["parts"][0]
+    return res, doc, gt, lever
+
+
+def test_small_faucet_lever_is_found(synth_capture, tmp_path):
+    """Faucet, sensor depth, given poses, 30 frames at 256x192: the lever lifts by 30-40 deg
+    between 15 % and 85 % of the video. Before small_parts.py no part was found; today R, AE
+    2.4 deg, PE 0.1 cm, frame-0 IoU 0.49, opening 36.0 of 37.2 deg, no false part."""
+    cap = synth_capture("faucet", frames=30, width=256, height=192, depth="sensor", seed=0)
+    res, doc, gt, lever = _lever_init_only(cap, tmp_path)
     assert lever["ae_deg"] <= 4.0 and lever["pe_cm"] <= 2.0, lever
     assert lever["iou"] >= 0.3, lever
     assert res["false_positives"] == 0
-    doc = json.loads((out / "analysis.json").read_text())
-    gt = json.loads((cap / "ground_truth.json").read_text())["parts"][0]
     part = next(p for p in doc["parts"] if p["id"] == lever["pred_id"])
     assert abs(max(part["rotation"]) - max(gt["rotation"])) < np.radians(5.0)
 
@@ -81,17 +88,8 @@ def test_mono_faucet_lever_is_found_by_its_pixels(synth_capture, tmp_path):
     pixels, see README), opening 38.3 deg (within 5 of the true 37.2), the only turning part (the
     init's one false part is a 2206-px slide of the main path, which the optimisation drops)."""
     cap = synth_capture("faucet", frames=60, width=256, height=192, depth="mono", seed=1)
-    out = tmp_path / "pred"
-    proc = subprocess.run([sys.executable, "-m", "video2sim.cli", "analyze", str(cap), "--out", str(out),
-                           "--init-only", "--quiet"], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    res = evaluate_scene(out, cap)
-    lever = res["parts"][0]
-    assert lever["pred_id"] is not None, "the lever was not found"
-    assert lever["pred_type"] == "R"
+    res, doc, gt, lever = _lever_init_only(cap, tmp_path)
     assert lever["ae_deg"] <= 8.0, lever
-    doc = json.loads((out / "analysis.json").read_text())
     assert [p["motion_type"] for p in doc["parts"]].count("R") == 1
-    gt = json.loads((cap / "ground_truth.json").read_text())["parts"][0]
     part = next(p for p in doc["parts"] if p["id"] == lever["pred_id"])
     assert abs(np.abs(part["rotation"]).max() - max(gt["rotation"])) < np.radians(5.0)

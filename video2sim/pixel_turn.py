@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from video2sim.geometry import perpendicular_basis
+from video2sim.tracks import lift
 
 
 @dataclass
@@ -60,12 +61,6 @@ def rotate_frames(X: np.ndarray, d: np.ndarray, q: np.ndarray, phi: np.ndarray) 
     c, s = np.cos(phi)[None, :, None], np.sin(phi)[None, :, None]  # [1, F, 1]
     along = (p @ d)[:, None, None] * d  # [G, 1, 3]
     return q + p[:, None] * c + np.cross(d, p)[:, None] * s + along * (1 - c)
-
-
-def seed_points(uv: np.ndarray, z: np.ndarray, K: np.ndarray, c2w: np.ndarray) -> np.ndarray:
-    """Pixels uv [G, 2] at depths z [G] in the camera c2w [4, 4] -> world points [G, 3]."""
-    ray = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
-    return c2w[:3, 3] + (ray * z[:, None]) @ c2w[:3, :3].T
 
 
 def front_tracks(z: np.ndarray, min_gap: float) -> np.ndarray:
@@ -119,7 +114,7 @@ def fit_turn(uv: np.ndarray, mask: np.ndarray, ref: int, K: np.ndarray, c2w: np.
 
     def pixels(p):  # [G, N, 2]
         d, q, x, s = unpack(p)
-        X = seed_points(uv[:, ref], z_ref * np.exp(s), K, c2w[ref])  # [G, 3]
+        X = lift(uv[:, ref], z_ref * np.exp(s), K, c2w[ref])  # [G, 3] seed points on their rays
         P = np.repeat(X[:, None], N, 1) if static else rotate_frames(X, d, q, x - x[ref])
         return project_frames(P, K, w2c)
 

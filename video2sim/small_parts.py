@@ -23,7 +23,9 @@ own path, lower thresholds inside candidate regions, finer resolution).
    whole motion; the region's slower tracks that follow it are gathered (the hub next to the
    axis); theta_min decides R or T as in the paper; frames no track sees are registered along
    the axis to their depth (icp.joint_search). A fit that explains the tracks little better
-   than "nothing moves" is dropped (depth noise, silhouettes).
+   than "nothing moves" is dropped (depth noise, silhouettes), unless a turn fitted to the
+   tracks' pixels does better (pixel_motion, pixel_turn.py: monocular depth puts a lever's
+   points as far off as it moves).
 The parts found join initialise.Found; analyze.run_init's prune_parts then labels them densely
 (and drops false ones) and refits each axis to the labelled depth like any other part.
 """
@@ -36,7 +38,7 @@ import cv2
 import numpy as np
 
 from video2sim.geometry import backproject, perpendicular_basis, project
-from video2sim.pixel_turn import PixelTurnConfig, front_tracks, grow_turn, pixel_gain, seed_points
+from video2sim.pixel_turn import PixelTurnConfig, front_tracks, grow_turn, pixel_gain
 from video2sim.pixel_turn import rotate_frames as _rotate  # Rodrigues: points [G, 3], angles [F] -> [G, F, 3]
 from video2sim.screw import apply
 from video2sim.tracks import Tracks, chain, depth_at, lift
@@ -294,8 +296,7 @@ def fit_joint(sets: list, kind: str, c2w: np.ndarray, f_scale: float = 2.0, min_
     fixed random subset)."""
     sets = [ts if len(ts.X_ref) <= max_tracks else
             replace(ts, **{k: getattr(ts, k)[np.sort(np.random.default_rng(0).choice(len(ts.X_ref), max_tracks, replace=False))]
-                           for k in ("X_ref", "X", "uv_ref") + (("uv",) if ts.uv is not None else ())})
-            for ts in sets]
+                           for k in ("X_ref", "X", "uv_ref")}) for ts in sets]
 
     n = sets[0].X.shape[1]
     step = max_step if max_step is not None else (0.03 if kind == "R" else 0.005)
@@ -478,7 +479,7 @@ def pixel_motion(sets: list, K: np.ndarray, c2w: np.ndarray, cfg: PixelTurnConfi
             continue
         keep = mask.sum(1) >= 3  # [g]
         u = ts.uv_ref[fr][keep]
-        X_ref = seed_points(u, z[fr][keep] * np.exp(fit.scale[keep]), K, c2w[ts.ref])  # [G', 3] at the fitted depths
+        X_ref = lift(u, z[fr][keep] * np.exp(fit.scale[keep]), K, c2w[ts.ref])  # [G', 3] at the fitted depths
         Xk = np.where(mask[keep][..., None], X[keep], np.nan)
         kept = replace(ts, X_ref=X_ref, X=Xk, uv_ref=u, uv=np.where(mask[keep][..., None], uv[keep], np.nan))
         best = ([kept], (fit.direction, fit.point, fit.x, gain))
